@@ -1,0 +1,1 @@
+"""Implementations of the CLI subcommands (argument parsing stays in ``nsverify.cli``)."""

@@ -1,0 +1,84 @@
+"""``nsverify demo``: a small end-to-end run on the shipped scenarios.
+
+Until the planner lands, the demo compiles the shipped example formulas
+(``specs/formulas.toml``) over their workspace alphabets and prints each DFA with a
+summary table.
+"""
+
+from __future__ import annotations
+
+import time
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from rich.console import Console
+from rich.table import Table
+
+from nsverify.commands.dfa import dfa_table
+from nsverify.errors import SpecError
+from nsverify.logic import DFA, compile_dfa
+
+__all__ = ["default_specs_dir", "load_formulas", "run_demo"]
+
+
+def default_specs_dir() -> Path:
+    """The ``specs/`` folder of the source checkout nsverify was installed from."""
+    return Path(__file__).resolve().parents[2] / "specs"
+
+
+def _entry(path: Path, i: int, raw: Any) -> tuple[str, str, list[frozenset[str]] | None]:
+    where = f"{path}: formula[{i}]"
+    if not isinstance(raw, dict):
+        raise SpecError(f"{where} must be a table, got {raw!r}")
+    unknown = sorted(set(raw) - {"name", "source", "text", "letters"})
+    if unknown:
+        raise SpecError(f"{where} has unknown key(s) {unknown}",
+                        hint="allowed keys: name, source, text, letters.")
+    for key in ("name", "text"):
+        if not isinstance(raw.get(key), str):
+            raise SpecError(f"{where}.{key} must be a string, got {raw.get(key)!r}")
+    letters = raw.get("letters")
+    if letters is not None and not (isinstance(letters, list)
+                                    and all(isinstance(x, list) for x in letters)):
+        raise SpecError(f"{where}.letters must be a list of lists of names, got {letters!r}")
+    alphabet = None if letters is None else [frozenset(x) for x in letters]
+    return raw["name"], raw["text"], alphabet
+
+
+def load_formulas(path: Path) -> list[tuple[str, str, list[frozenset[str]] | None]]:
+    """Read the ``[[formula]]`` tables of an example-formula file."""
+    try:
+        data = tomllib.loads(path.read_text("utf-8"))
+    except OSError as exc:
+        raise SpecError(f"cannot read {path}: {exc.strerror}",
+                        hint="pass --specs DIR pointing at the nsverify specs folder.") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path} is not valid TOML: {exc}") from None
+    entries = data.get("formula")
+    if not isinstance(entries, list) or not entries:
+        raise SpecError(f"{path} has no [[formula]] tables")
+    return [_entry(path, i, raw) for i, raw in enumerate(entries)]
+
+
+def _summary(rows: list[tuple[str, DFA, float]]) -> Table:
+    table = Table(title="nsverify demo: mission formulas -> minimal good-prefix DFAs")
+    for name in ("name", "formula", "letters", "states", "accepting", "time [ms]"):
+        table.add_column(name, justify="right" if name in ("letters", "states") else "left")
+    for name, dfa, seconds in rows:
+        table.add_row(name, dfa.formula, str(len(dfa.letters)), str(dfa.n_states),
+                      ",".join(map(str, sorted(dfa.accepting))), f"{seconds * 1e3:.2f}")
+    return table
+
+
+def run_demo(specs: str | None) -> int:
+    folder = Path(specs) if specs else default_specs_dir()
+    console = Console()
+    rows = []
+    for name, text, alphabet in load_formulas(folder / "formulas.toml"):
+        start = time.perf_counter()
+        dfa = compile_dfa(text, alphabet)
+        rows.append((name, dfa, time.perf_counter() - start))
+        console.print(dfa_table(dfa))
+    console.print(_summary(rows))
+    return 0

@@ -1,0 +1,67 @@
+"""The command line: exit codes, located errors, golden JSON."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from nsverify.cli import main
+
+GOLDEN = Path(__file__).parent / "golden"
+
+
+def test_dfa_json_matches_golden(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dfa", "F[0,3] goal & G[0,3] !obs", "--json"]) == 0
+    out = capsys.readouterr().out
+    assert out.encode() == (GOLDEN / "dfa_bnd3.json").read_bytes()
+    data = json.loads(out)
+    assert data["format"] == "nsverify-dfa/1" and len(data["delta"]) == 9
+
+
+def test_dfa_letters_and_output_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    target = tmp_path / "ra.json"
+    assert main(["dfa", "!obs U goal", "--json", "--letters", "{} {obs} {goal}",
+                 "-o", str(target)]) == 0
+    assert capsys.readouterr().out == ""
+    assert json.loads(target.read_text())["letters"] == [[], ["obs"], ["goal"]]
+
+
+def test_dfa_dot_and_table(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["dfa", "F a", "--dot"]) == 0
+    assert capsys.readouterr().out.startswith("digraph dfa {")
+    assert main(["dfa", "F a", "--props", "a,b"]) == 0
+    assert "{a,b}" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    ("argv", "fragment"),
+    [
+        (["dfa", "a & & b"], "line 1, column 5"),
+        (["dfa", "G !obs"], "not co-safe"),
+        (["dfa", "F a", "--props", "b"], "leaves out"),
+        (["dfa", "F a", "--letters", "a b"], "not a list of letters"),
+        (["dfa", "F a", "--json", "-o", "/nonexistent/dir/x.json"], "does not exist"),
+        (["demo", "--specs", "/nonexistent"], "cannot read"),
+    ],
+)
+def test_bad_input_exits_2(argv: list[str], fragment: str,
+                           capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert fragment in err and "Traceback" not in err
+
+
+def test_demo_runs(capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo"]) == 0
+    out = capsys.readouterr().out
+    assert "reach-avoid" in out and "dubins-study1" in out
+
+
+def test_console_script_version() -> None:
+    proc = subprocess.run([sys.executable, "-m", "nsverify", "--version"], capture_output=True,
+                          text=True, check=False)
+    assert proc.returncode == 0 and proc.stdout.startswith("nsverify ")
