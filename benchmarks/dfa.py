@@ -98,7 +98,7 @@ def main() -> int:
             str(sp[1]), f"{sp[0] * 1e3:.2f}", f"{sp[0] / ws_t:.1f}x"]
         table.add_row(family, str(k), str(expected), str(ws.n_states), f"{ws_t * 1e3:.2f}",
                       *full_cells, *sp_cells)
-    Console().print(table)
+    Console(width=200).print(table)
     print("state counts equal the minimal counts:", "yes" if ok else "NO")
     return 0 if ok else 1
 

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from nsverify import __version__
 from nsverify.errors import NsverifyError
@@ -40,6 +40,38 @@ def _add_demo(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p.set_defaults(run=_run_demo)
 
 
+def _add_spec(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("spec", help="task spec tools", description="Task spec tools.")
+    spec_sub = p.add_subparsers(dest="spec_command", metavar="ACTION", required=True)
+    check = spec_sub.add_parser("check", help="validate a spec and summarise it")
+    check.add_argument("file", metavar="FILE")
+    check.set_defaults(run=lambda a: _lazy("spec", "run_spec_check")(a.file))
+
+
+def _truncation(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"must lie in [0, 1), got {text}")
+    return value
+
+
+def _add_abstract(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("abstract", help="build the symbolic model (finite MDP) of a spec",
+                       description="Build the Gaussian-kernel MDP of FILE (DESIGN §7).")
+    p.add_argument("file", metavar="FILE")
+    p.add_argument("-o", "--output", metavar="MODEL.npz", help="write the model (atomically)")
+    p.add_argument("--truncation", type=_truncation, default=1e-6,
+                   help="drop entries below this mass, counting them as lost (default 1e-6)")
+    p.set_defaults(run=lambda a: _lazy("spec", "run_abstract")(a.file, a.output, a.truncation))
+
+
+def _lazy(module: str, name: str) -> Callable[..., int]:
+    """A command implementation, imported only when the command runs (fast --help)."""
+    import importlib
+
+    return getattr(importlib.import_module(f"nsverify.commands.{module}"), name)  # type: ignore[no-any-return]
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nsverify",
@@ -47,8 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"nsverify {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    _add_abstract(sub)
     _add_demo(sub)
     _add_dfa(sub)
+    _add_spec(sub)
     return parser
 
 
@@ -68,7 +102,10 @@ def _run_demo(args: argparse.Namespace) -> int:
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the CLI with ``argv`` (default ``sys.argv[1:]``) and return the exit status."""
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as exc:  # argparse: --help, --version, or a usage error (status 2)
+        return int(exc.code) if isinstance(exc.code, int) else 2
     if args.command is None:
         parser.print_help()
         return 2

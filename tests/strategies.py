@@ -84,3 +84,31 @@ def lasso_words(draw: st.DrawFn, letters: list[frozenset[str]],
 
 def powerset(props: tuple[str, ...]) -> list[frozenset[str]]:
     return [frozenset(p for i, p in enumerate(props) if m >> i & 1) for m in range(1 << len(props))]
+
+
+@st.composite
+def state_grids(draw: st.DrawFn, max_dim: int = 3):
+    """Random uniform grids (some axes periodic)."""
+    from nsverify.geometry import StateGrid
+
+    n = draw(st.integers(1, max_dim))
+    lower = [draw(st.floats(-10, 10, allow_nan=False)) for _ in range(n)]
+    span = [draw(st.floats(0.1, 10, allow_nan=False)) for _ in range(n)]
+    cells = tuple(draw(st.integers(1, 7)) for _ in range(n))
+    periodic = tuple(draw(st.booleans()) for _ in range(n))
+    return StateGrid(tuple(lower), tuple(a + s for a, s in zip(lower, span, strict=True)),
+                     cells, periodic)
+
+
+@st.composite
+def lattice_boxes(draw: st.DrawFn, n: int, steps: int = 8):
+    """Boxes with corners on the lattice {0, 1/4, ..., steps/4}^n."""
+    from nsverify.geometry import Box
+
+    lo, hi = [], []
+    for _ in range(n):
+        a = draw(st.integers(0, steps - 1))
+        b = draw(st.integers(a + 1, steps))
+        lo.append(a / 4)
+        hi.append(b / 4)
+    return Box(tuple(lo), tuple(hi))

@@ -1,0 +1,126 @@
+"""Symbolic-model construction benchmark (issue 3), beside the paper's Table I/II.
+
+Cases: Dubins with 1000 and 4096 cells x 100 and 900 controller partitions (sigma =
+0.1 cell width, truncation 1e-6) and integrator chains n = 2..10 with 100 partitions
+(the shipped specs).  Each case runs in a fresh process so its peak RSS is its own;
+"RSS - base" subtracts the interpreter with numpy/scipy loaded, to compare with the
+memory target (<= 2.5 x the final matrix + 100 MB).  The paper's figures are its own
+machine's (Table I: Dubins; Table II: integrators, where the partition count is not
+given); they are printed beside ours for scale, not as a same-machine ratio.
+
+Run:  python benchmarks/abstraction.py [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+PAPER = {("dubins", 1000, 100): 10.1, ("dubins", 1000, 900): 13.3,
+         ("dubins", 4096, 100): 145.6, ("dubins", 4096, 900): 164.6,
+         ("integrator", 2, 100): 2.1, ("integrator", 4, 100): 9.4,
+         ("integrator", 6, 100): 70.3, ("integrator", 8, 100): 311.2,
+         ("integrator", 10, 100): 1581.9}
+TWO_PI = 6.283185307179586
+
+
+def dubins_spec(side: int, partitions: int) -> str:
+    k = {100: (1, 4), 900: (3, 4)}[partitions]
+    wx, wt = 5.0 / side, TWO_PI / side
+    return f"""
+name = "bench_dubins_{side}_{partitions}"
+[state_space]
+lower = [0.0, 0.0, 0.0]
+upper = [5.0, 5.0, {TWO_PI}]
+cells = [{side}, {side}, {side}]
+periodic = [false, false, true]
+[controller_space]
+lower = [[-0.1, -0.1, -0.1, -1.5]]
+upper = [[0.1, 0.1, 0.1, 1.5]]
+cells = [[{k[0]}, {k[0]}, {k[1]}, 25]]
+[dynamics]
+model = "dubins"
+params = {{ v = 0.3, dt = 1.0 }}
+noise_std = [{0.1 * wx}, {0.1 * wx}, {0.1 * wt}]
+[propositions]
+goal = [ {{ lower = [4.0, 4.0, 0.0], upper = [5.0, 5.0, {TWO_PI}] }} ]
+[task]
+formula = "F[0,20] goal"
+horizon = 20
+initial = [ {{ lower = [0.0, 0.0, 0.0], upper = [5.0, 5.0, {TWO_PI}] }} ]
+probability = 0.9
+"""
+
+
+def run_case(kind: str, size: int, partitions: int) -> dict[str, float]:
+    import numpy as np
+
+    from nsverify.abstraction import KernelOptions, build_mdp
+    from nsverify.spec import load_task, loads_task
+
+    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    if kind == "dubins":
+        task = loads_task(dubins_spec(round(size ** (1 / 3)), partitions))
+    else:
+        task = load_task(ROOT / "specs" / f"integrator_n{size}.toml")
+    start = time.perf_counter()
+    mdp = build_mdp(task, options=KernelOptions(truncation=1e-6))
+    seconds = time.perf_counter() - start
+    m = mdp.matrix
+    matrix_mb = (m.data.nbytes + m.indices.nbytes + m.indptr.nbytes) / 2**20
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return {"cells": task.state_grid.n_cells, "partitions": task.controller_grid.n_partitions,
+            "nnz": mdp.nnz, "seconds": seconds, "lost_mean": float(np.mean(mdp.lost)),
+            "truncated_max": float(np.max(mdp.lost - mdp.outside)),
+            "matrix_mb": matrix_mb, "peak_mb": peak, "base_mb": base}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="skip the two largest cases")
+    parser.add_argument("--case", nargs=3, metavar=("KIND", "SIZE", "PARTITIONS"),
+                        help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.case:
+        print(json.dumps(run_case(args.case[0], int(args.case[1]), int(args.case[2]))))
+        return 0
+    from rich.console import Console
+    from rich.table import Table
+
+    cases = [("dubins", 1000, 100), ("dubins", 1000, 900), ("dubins", 4096, 100),
+             ("dubins", 4096, 900)] + [("integrator", n, 100) for n in (2, 4, 6, 8, 10)]
+    if args.quick:
+        cases = [c for c in cases if c not in (("dubins", 4096, 900), ("integrator", 10, 100))]
+    table = Table(title="Symbolic model construction (one core), paper's build column beside")
+    for col in ("case", "cells", "parts", "nnz", "time s", "us/nnz", "lost mean",
+                "trunc max", "matrix MB", "RSS-base MB", "mem ratio", "paper s"):
+        table.add_column(col, justify="right")
+    ok = True
+    for kind, size, parts in cases:
+        out = subprocess.run([sys.executable, __file__, "--case", kind, str(size), str(parts)],
+                             capture_output=True, text=True, check=True)
+        r = json.loads(out.stdout)
+        extra = r["peak_mb"] - r["base_mb"]
+        ratio = (extra - 100) / r["matrix_mb"]
+        us = r["seconds"] / r["nnz"] * 1e6
+        ok &= ratio <= 2.5
+        label = f"{kind} n={size}" if kind == "integrator" else f"dubins {size}x{parts}"
+        table.add_row(label, str(r["cells"]), str(r["partitions"]), f"{r['nnz']:,}",
+                      f"{r['seconds']:.2f}", f"{us:.3f}", f"{r['lost_mean']:.2e}",
+                      f"{r['truncated_max']:.1e}", f"{r['matrix_mb']:.0f}", f"{extra:.0f}",
+                      f"{max(ratio, 0):.2f}" if math.isfinite(ratio) else "-",
+                      str(PAPER.get((kind, size, parts), "-")))
+    Console(width=200).print(table)
+    print("memory within 2.5 x matrix + 100 MB:", "yes" if ok else "NO")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,164 @@
+"""The finite MDP Σ̂ = (X, X0, P, t̂) of the paper (Step 1 of Alg. 3).
+
+``t̂(q' | q, P)`` is the Gaussian mass of cell q' at mean ``f(z, κ(z)) + μ_g(z, κ(z))``
+with ``z = ct(q)`` and ``κ = ct(P)``.  The transitions are one CSR matrix of shape
+``(N·M, N)``, row ``q·M + P``, column ``q'``; the mass that leaves X or is dropped by
+truncation is *lost* (a failure for the planner), never renormalised.
+
+Alg. 6 builds only some (q, P) pairs: rows that were not requested are empty, have
+``lost = 1`` and ``available = False`` (the planner must not select them).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import scipy.sparse as sp
+
+from nsverify.abstraction.kernel import KernelOptions, gaussian_rows, window_half_width
+from nsverify.artifacts import atomic_path
+from nsverify.dynamics import build_model, fit_gp
+from nsverify.errors import InputError
+from nsverify.geometry import kappa
+from nsverify.spec.model import Task
+
+__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "save_mdp"]
+
+MDP_FORMAT = "nsverify-mdp/1"
+Progress = Callable[[int], None]
+
+
+@dataclass(frozen=True, eq=False)
+class FiniteMDP:
+    """Sparse transition matrix (N·M, N), per-row lost mass, and which rows exist."""
+
+    matrix: sp.csr_array
+    lost: np.ndarray
+    outside: np.ndarray
+    available: np.ndarray
+    n_cells: int
+    n_partitions: int
+
+    @property
+    def nnz(self) -> int:
+        return int(self.matrix.nnz)
+
+    def row(self, q: int, p: int) -> int:
+        return q * self.n_partitions + p
+
+
+def _requested_rows(n_cells: int, n_parts: int,
+                    partitions: Mapping[int, Sequence[int]] | None) -> np.ndarray:
+    if partitions is None:
+        return np.arange(n_cells * n_parts, dtype=np.int64)
+    rows = []
+    for q, parts in partitions.items():
+        for p in parts:
+            if not (0 <= q < n_cells and 0 <= p < n_parts):
+                raise InputError(f"partition list entry (q={q}, P={p}) is outside the grids "
+                                 f"({n_cells} cells, {n_parts} partitions)")
+            rows.append(q * n_parts + p)
+    return np.unique(np.asarray(rows, dtype=np.int64))
+
+
+def _mean_function(task: Task) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    model = build_model(task.dynamics, task.n, task.m)
+    gp = fit_gp(task.dynamics.gp, model) if task.dynamics.gp is not None else None
+
+    def mean(z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        out = model.f(z, u)
+        return out + gp(z, u) if gp is not None else out
+
+    return mean
+
+
+def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
+              options: KernelOptions | None = None,
+              progress: Progress | None = None) -> FiniteMDP:
+    """Build Σ̂ for ``task`` (all (q, P) pairs, or only those in ``partitions``)."""
+    options = options if options is not None else KernelOptions()
+    grid, ctrl = task.state_grid, task.controller_grid
+    n_cells, n_parts = grid.n_cells, ctrl.n_partitions
+    mean = _mean_function(task)
+    centers, params = grid.all_centers(), ctrl.all_centers()
+    sigma = np.asarray(task.dynamics.noise_std)
+    lower, upper = np.asarray(grid.lower), np.asarray(grid.upper)
+    halves = tuple(window_half_width(s, w, options.truncation)
+                   for s, w in zip(sigma, grid.widths, strict=True))
+    rows = _requested_rows(n_cells, n_parts, partitions)
+    total_rows = n_cells * n_parts
+    counts = np.zeros(total_rows, dtype=np.int64)
+    lost, outside = np.ones(total_rows), np.zeros(total_rows)
+    cols, data = [], []
+    for start in range(0, len(rows), options.rows_per_chunk):
+        chunk = rows[start:start + options.rows_per_chunk]
+        z = centers[chunk // n_parts]
+        u = kappa(z, params[chunk % n_parts])
+        block = gaussian_rows(mean(z, u), sigma, lower, upper, grid.cells, grid.periodic,
+                              halves, options.truncation)
+        counts[chunk] = np.bincount(block.row, minlength=len(chunk))
+        lost[chunk] = block.outside + block.truncated
+        outside[chunk] = block.outside
+        cols.append(block.col.astype(np.int32))
+        data.append(block.mass)
+        if progress is not None:
+            progress(len(chunk))
+    return _assemble(counts, cols, data, lost, outside, rows, n_cells, n_parts, halves, grid.cells)
+
+
+def _assemble(counts: np.ndarray, cols: list[np.ndarray], data: list[np.ndarray],
+              lost: np.ndarray, outside: np.ndarray, rows: np.ndarray, n_cells: int,
+              n_parts: int, halves: tuple[int, ...], cells: tuple[int, ...]) -> FiniteMDP:
+    indptr = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=indptr[1:])
+    index_type = np.int32 if indptr[-1] < np.iinfo(np.int32).max else np.int64
+    matrix = sp.csr_array(
+        (np.concatenate(data) if data else np.zeros(0),
+         np.concatenate(cols) if cols else np.zeros(0, dtype=np.int32),
+         indptr.astype(index_type)), shape=(len(counts), n_cells))
+    del cols, data
+    if any(2 * h + 1 > c for h, c in zip(halves, cells, strict=True)):
+        matrix.sum_duplicates()
+    matrix.sort_indices()
+    available = np.zeros(len(counts), dtype=bool)
+    available[rows] = True
+    return FiniteMDP(matrix, lost, outside, available, n_cells, n_parts)
+
+
+def save_mdp(mdp: FiniteMDP, path: str | Path) -> None:
+    """Store Σ̂ in the npz layout of DESIGN.md §7 (atomically)."""
+    m = mdp.matrix
+    with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        np.savez(handle, format=np.array(MDP_FORMAT), indptr=m.indptr, indices=m.indices,
+                 data=m.data, shape=np.asarray(m.shape, dtype=np.int64), lost=mdp.lost,
+                 outside=mdp.outside, available=mdp.available,
+                 n_partitions=np.asarray(mdp.n_partitions))
+
+
+def load_mdp(path: str | Path) -> FiniteMDP:
+    """Read an MDP written by :func:`save_mdp`, checking its structure."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"cannot read the model {path}: {exc}") from None
+    needed = {"indptr", "indices", "data", "shape", "lost", "available", "n_partitions"}
+    if missing := sorted(needed - set(arrays)):
+        raise InputError(f"{path} is not an nsverify model: it lacks {missing}")
+    rows, n_cells = (int(v) for v in arrays["shape"])
+    n_parts = int(arrays["n_partitions"])
+    try:
+        matrix = sp.csr_array((arrays["data"], arrays["indices"], arrays["indptr"]),
+                              shape=(rows, n_cells))
+        matrix.check_format(full_check=True)
+    except ValueError as exc:
+        raise InputError(f"{path}: the transition matrix is malformed: {exc}") from None
+    if rows != n_cells * n_parts or arrays["lost"].shape != (rows,):
+        raise InputError(f"{path}: shapes disagree (rows {rows}, cells {n_cells}, "
+                         f"partitions {n_parts}, lost {arrays['lost'].shape})")
+    outside = arrays.get("outside", np.zeros(rows))
+    return FiniteMDP(matrix, arrays["lost"], outside, arrays["available"].astype(bool),
+                     n_cells, n_parts)

@@ -1,0 +1,90 @@
+"""``nsverify spec check`` and ``nsverify abstract``."""
+
+from __future__ import annotations
+
+import resource
+import time
+from pathlib import Path
+
+import numpy as np
+from rich.console import Console
+from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
+from rich.table import Table
+
+from nsverify.abstraction import FiniteMDP, KernelOptions, build_mdp, save_mdp
+from nsverify.spec import Task, load_task
+
+__all__ = ["run_abstract", "run_spec_check", "spec_summary"]
+
+
+def spec_summary(task: Task) -> Table:
+    grid, ctrl = task.state_grid, task.controller_grid
+    table = Table(title=f"spec {task.name}  ({task.path})", show_header=False)
+    table.add_column("item")
+    table.add_column("value")
+    table.add_row("state space", f"n = {grid.n}, cells {list(grid.cells)} = {grid.n_cells}, "
+                                 f"periodic {list(grid.periodic)}")
+    table.add_row("controller space", f"m = {ctrl.m}, partitions {ctrl.n_partitions} "
+                                      f"(cells {[list(r) for r in ctrl.cells]})")
+    table.add_row("dynamics", f"{task.dynamics.model} {dict(task.dynamics.params)}, "
+                              f"sigma {list(task.dynamics.noise_std)}"
+                              + (", GP model error" if task.dynamics.gp else ""))
+    table.add_row("formula", task.formula)
+    table.add_row("horizon, p", f"H = {task.horizon}, p = {task.probability}")
+    polarity = dict(task.labelling.polarity)
+    for name, count in task.labelling.counts:
+        table.add_row(f"proposition {name}", f"labels {count} cells ({polarity[name]} polarity)")
+    table.add_row("letters in the labelling", str(len(task.labelling.letters)))
+    table.add_row("X0", f"{len(task.x0)} cells")
+    table.add_row("spec sha256", task.sha256)
+    return table
+
+
+def _print_warnings(console: Console, task: Task) -> None:
+    for warning in task.warnings:
+        console.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
+
+
+def run_spec_check(path: str) -> int:
+    console = Console()
+    task = load_task(path)
+    _print_warnings(console, task)
+    console.print(spec_summary(task))
+    return 0
+
+
+def _mdp_summary(task: Task, mdp: FiniteMDP, seconds: float, output: str | None) -> Table:
+    rows = mdp.available
+    lost = mdp.lost[rows]
+    table = Table(title=f"symbolic model of {task.name}")
+    table.add_column("quantity")
+    table.add_column("value", justify="right")
+    table.add_row("rows (cells x partitions)", f"{mdp.n_cells} x {mdp.n_partitions} = {len(rows)}")
+    table.add_row("stored nonzeros", f"{mdp.nnz:,}")
+    table.add_row("nonzeros per row", f"{mdp.nnz / max(int(rows.sum()), 1):.2f}")
+    table.add_row("lost mass: mean / max", f"{lost.mean():.3e} / {lost.max():.3e}")
+    table.add_row("  of which truncated: max", f"{(lost - mdp.outside[rows]).max():.3e}")
+    table.add_row("build time (s)", f"{seconds:.3f}")
+    table.add_row("time per nonzero (µs)", f"{seconds / max(mdp.nnz, 1) * 1e6:.3f}")
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    table.add_row("peak RSS (MiB)", f"{peak:.0f}")
+    table.add_row("output", output or "(not written; pass -o model.npz)")
+    return table
+
+
+def run_abstract(path: str, output: str | None, truncation: float) -> int:
+    console = Console(stderr=False)
+    task = load_task(path)
+    _print_warnings(console, task)
+    options = KernelOptions(truncation=truncation)
+    total = task.state_grid.n_cells * task.controller_grid.n_partitions
+    start = time.perf_counter()
+    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+                  TimeElapsedColumn(), console=console, transient=True) as bar:
+        job = bar.add_task("t-hat rows", total=total)
+        mdp = build_mdp(task, options=options, progress=lambda k: bar.advance(job, k))
+    seconds = time.perf_counter() - start
+    if output:
+        save_mdp(mdp, Path(output))
+    console.print(_mdp_summary(task, mdp, seconds, output))
+    return 0 if np.all(np.isfinite(mdp.lost)) else 1

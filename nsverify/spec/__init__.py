@@ -1,0 +1,6 @@
+"""Task specs: TOML files (DESIGN.md section 3) loaded into frozen, validated data."""
+
+from nsverify.spec.load import load_task, loads_task
+from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task
+
+__all__ = ["BUILTIN_MODELS", "Dynamics", "GPConfig", "Task", "load_task", "loads_task"]

@@ -1,0 +1,318 @@
+"""Loading and validating TOML task specs.
+
+Every problem is a :class:`~nsverify.errors.SpecError` whose message names the file, the
+key (as a dotted path such as ``[state_space].cells[2]``) and the bad value.
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsverify.artifacts import sha256_hex
+from nsverify.errors import FormulaError, SpecError
+from nsverify.geometry import Box, ControllerGrid, StateGrid, initial_cells, label_cells
+from nsverify.logic import ast, parse_cosafe
+from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task
+
+__all__ = ["load_task", "loads_task"]
+
+_TOP = {"name", "state_space", "controller_space", "dynamics", "propositions", "task"}
+_BUILTIN_PARAMS = {"dubins": {"v", "dt"}, "integrator": {"B"}, "unicycle2d": {"dt"}}
+
+
+class _Where:
+    """The file being read, for messages."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+
+    def error(self, key: str, message: str, hint: str | None = None) -> SpecError:
+        return SpecError(f"{self.path}: {key} {message}", hint=hint)
+
+    def table(self, raw: Any, key: str, allowed: set[str], required: set[str]) -> dict[str, Any]:
+        if not isinstance(raw, dict):
+            raise self.error(key, f"must be a table, got {raw!r}")
+        unknown = sorted(set(raw) - allowed)
+        if unknown:
+            raise self.error(key, f"has unknown key(s) {unknown}",
+                             hint=f"allowed keys: {', '.join(sorted(allowed))}.")
+        missing = sorted(required - set(raw))
+        if missing:
+            raise self.error(key, f"is missing the key(s) {missing}")
+        return raw
+
+    def number(self, raw: Any, key: str) -> float:
+        if isinstance(raw, bool) or not isinstance(raw, int | float):
+            raise self.error(key, f"must be a number, got {raw!r}")
+        if not math.isfinite(raw):
+            raise self.error(key, f"must be finite, got {raw!r}")
+        return float(raw)
+
+    def integer(self, raw: Any, key: str, minimum: int) -> int:
+        if type(raw) is not int:
+            raise self.error(key, f"must be an integer, got {raw!r}")
+        if raw < minimum:
+            raise self.error(key, f"must be at least {minimum}, got {raw}")
+        return raw
+
+    def vector(self, raw: Any, key: str, length: int | None = None) -> tuple[float, ...]:
+        if not isinstance(raw, list) or not raw:
+            raise self.error(key, f"must be a non-empty list of numbers, got {raw!r}")
+        if length is not None and len(raw) != length:
+            raise self.error(key, f"must have {length} entries (one per state dimension), "
+                                  f"got {len(raw)}: {raw!r}")
+        return tuple(self.number(v, f"{key}[{i}]") for i, v in enumerate(raw))
+
+    def matrix(self, raw: Any, key: str,
+               shape: tuple[int, int] | None) -> tuple[tuple[float, ...], ...]:
+        if not isinstance(raw, list) or not raw or not all(isinstance(r, list) for r in raw):
+            raise self.error(key, f"must be a non-empty list of rows (lists), got {raw!r}")
+        rows = tuple(self.vector(r, f"{key}[{i}]") for i, r in enumerate(raw))
+        want = shape or (len(rows), len(rows[0]))
+        if len(rows) != want[0] or any(len(r) != want[1] for r in rows):
+            raise self.error(key, f"must be a {want[0]} x {want[1]} matrix, got rows of "
+                                  f"lengths {[len(r) for r in rows]}")
+        return rows
+
+    def box(self, raw: Any, key: str, n: int) -> Box:
+        t = self.table(raw, key, {"lower", "upper"}, {"lower", "upper"})
+        lo = self.vector(t["lower"], f"{key}.lower", n)
+        hi = self.vector(t["upper"], f"{key}.upper", n)
+        for d, (a, b) in enumerate(zip(lo, hi, strict=True)):
+            if a >= b:
+                raise self.error(key, f"has lower[{d}] = {a} >= upper[{d}] = {b}",
+                                 hint="every box needs lower < upper in each dimension.")
+        return Box(lo, hi)
+
+
+def _state_grid(w: _Where, raw: Any) -> StateGrid:
+    key = "[state_space]"
+    t = w.table(raw, key, {"lower", "upper", "cells", "periodic"}, {"lower", "upper", "cells"})
+    lower = w.vector(t["lower"], f"{key}.lower")
+    n = len(lower)
+    upper = w.vector(t["upper"], f"{key}.upper", n)
+    for d in range(n):
+        if lower[d] >= upper[d]:
+            raise w.error(f"{key}.lower[{d}]", f"= {lower[d]} is not below upper[{d}] = {upper[d]}")
+    cells = t["cells"]
+    if not isinstance(cells, list) or len(cells) != n:
+        raise w.error(f"{key}.cells", f"must be a list of {n} positive integers, got {cells!r}")
+    counts = tuple(w.integer(c, f"{key}.cells[{d}]", 1) for d, c in enumerate(cells))
+    periodic = t.get("periodic", [False] * n)
+    if not isinstance(periodic, list) or len(periodic) != n or \
+            not all(isinstance(p, bool) for p in periodic):
+        raise w.error(f"{key}.periodic", f"must be a list of {n} booleans, got {periodic!r}")
+    return StateGrid(lower, upper, counts, tuple(periodic))
+
+
+def _controller_grid(w: _Where, raw: Any, n: int) -> ControllerGrid:
+    key = "[controller_space]"
+    t = w.table(raw, key, {"lower", "upper", "cells"}, {"lower", "upper", "cells"})
+    lower = w.matrix(t["lower"], f"{key}.lower", None)
+    shape = (len(lower), n + 1)
+    if len(lower[0]) != n + 1:
+        raise w.error(f"{key}.lower", f"rows must have n+1 = {n + 1} entries [K' | b'] for "
+                                      f"a {n}-dimensional state, got {len(lower[0])}")
+    upper = w.matrix(t["upper"], f"{key}.upper", shape)
+    raw_cells = t["cells"]
+    if not isinstance(raw_cells, list) or len(raw_cells) != shape[0] or not all(
+            isinstance(r, list) and len(r) == shape[1] for r in raw_cells):
+        raise w.error(f"{key}.cells", f"must be a {shape[0]} x {shape[1]} matrix of positive "
+                                      f"integers, got {raw_cells!r}")
+    cells = tuple(tuple(w.integer(c, f"{key}.cells[{i}][{j}]", 1) for j, c in enumerate(r))
+                  for i, r in enumerate(raw_cells))
+    for i in range(shape[0]):
+        for j in range(shape[1]):
+            if lower[i][j] >= upper[i][j]:
+                raise w.error(f"{key}.lower[{i}][{j}]",
+                              f"= {lower[i][j]} is not below upper[{i}][{j}] = {upper[i][j]}")
+    return ControllerGrid(lower, upper, cells)
+
+
+def _params(w: _Where, model: str, raw: Any, n: int, m: int) -> tuple[tuple[str, Any], ...]:
+    key = "[dynamics].params"
+    if not isinstance(raw, dict):
+        raise w.error(key, f"must be a table, got {raw!r}")
+    if model in _BUILTIN_PARAMS:
+        w.table(raw, key, _BUILTIN_PARAMS[model], set())
+    out: list[tuple[str, Any]] = []
+    for name, value in sorted(raw.items()):
+        if model == "integrator" and name == "B":
+            out.append((name, w.matrix(value, f"{key}.B", (n, m))))
+        elif model in _BUILTIN_PARAMS:
+            v = w.number(value, f"{key}.{name}")
+            if v <= 0:
+                raise w.error(f"{key}.{name}", f"must be positive, got {v}")
+            out.append((name, v))
+        else:
+            out.append((name, value))
+    return tuple(out)
+
+
+def _dynamics(w: _Where, raw: Any, n: int, m: int, folder: Path) -> Dynamics:
+    key = "[dynamics]"
+    t = w.table(raw, key, {"model", "params", "noise_std", "gp"}, {"model", "noise_std"})
+    model = t["model"]
+    if not isinstance(model, str) or (model not in BUILTIN_MODELS and ":" not in model):
+        raise w.error(f"{key}.model", f"= {model!r} is neither a built-in model nor "
+                                      "'package.module:factory'",
+                      hint=f"built-in models: {', '.join(BUILTIN_MODELS)}.")
+    _check_model_shape(w, model, t.get("params", {}), n, m)
+    params = _params(w, model, t.get("params", {}), n, m)
+    noise = w.vector(t["noise_std"], f"{key}.noise_std", n)
+    for d, s in enumerate(noise):
+        if s <= 0:
+            raise w.error(f"{key}.noise_std[{d}]", f"must be positive, got {s}")
+    gp = _gp(w, t["gp"], n, m, folder) if "gp" in t else None
+    return Dynamics(model, params, noise, gp)
+
+
+def _check_model_shape(w: _Where, model: str, params: Any, n: int, m: int) -> None:
+    needs = {"dubins": (3, 1), "unicycle2d": (2, 2)}
+    if model in needs and needs[model] != (n, m):
+        raise w.error("[dynamics].model", f"= {model!r} needs a {needs[model][0]}-dimensional "
+                                          f"state and {needs[model][1]} input(s), but the spec "
+                                          f"has n = {n} and m = {m}")
+    if model == "integrator" and "B" not in (params if isinstance(params, dict) else {}) \
+            and m != n:
+        raise w.error("[dynamics].params", f"has no B; the default B = I needs m = n, but "
+                                           f"n = {n} and m = {m}",
+                      hint="give B as an n x m matrix.")
+
+
+def _gp(w: _Where, raw: Any, n: int, m: int, folder: Path) -> GPConfig:
+    key = "[dynamics.gp]"
+    t = w.table(raw, key, {"data", "length_scale"}, {"data"})
+    if not isinstance(t["data"], str):
+        raise w.error(f"{key}.data", f"must be a path string, got {t['data']!r}")
+    data = (folder / t["data"]).resolve()
+    if not data.is_file():
+        raise w.error(f"{key}.data", f"= {t['data']!r}: no such file ({data})")
+    scale = t.get("length_scale")
+    if scale is None:
+        return GPConfig(data, None)
+    values = (w.number(scale, f"{key}.length_scale"),) if not isinstance(scale, list) else \
+        w.vector(scale, f"{key}.length_scale", n + m)
+    if any(v <= 0 for v in values):
+        raise w.error(f"{key}.length_scale", f"must be positive, got {scale!r}")
+    return GPConfig(data, values)
+
+
+def _probe_model(w: _Where, dynamics: Dynamics, grid: StateGrid, ctrl: ControllerGrid) -> None:
+    """Load the model and evaluate it once, so that a broken user model fails here."""
+    from nsverify.dynamics import build_model
+    from nsverify.geometry import kappa
+
+    try:
+        model = build_model(dynamics, grid.n, ctrl.m)
+        z = grid.center(0)
+        model.f(z, kappa(z, ctrl.center(0)))
+    except SpecError as err:
+        raise SpecError(f"{w.path}: {err.message}", hint=err.hint) from None
+
+
+def _propositions(w: _Where, raw: Any, n: int) -> tuple[tuple[str, tuple[Box, ...]], ...]:
+    if not isinstance(raw, dict):
+        raise w.error("[propositions]", f"must be a table, got {raw!r}")
+    out = []
+    for name, boxes in sorted(raw.items()):
+        key = f"[propositions].{name}"
+        if not (name and (name[0] == "_" or name[0].islower()) and
+                all(c == "_" or c.isdigit() or (c.isascii() and c.islower()) for c in name)):
+            raise w.error(key, "is not a valid proposition name",
+                          hint="names match [a-z_][a-z0-9_]* (as in formulas).")
+        if not isinstance(boxes, list) or not boxes:
+            raise w.error(key, f"must be a non-empty list of boxes, got {boxes!r}")
+        out.append((name, tuple(w.box(b, f"{key}[{i}]", n) for i, b in enumerate(boxes))))
+    return tuple(out)
+
+
+def _formula(w: _Where, raw: Any) -> tuple[str, ast.Formula]:
+    if not isinstance(raw, str):
+        raise w.error("[task].formula", f"must be a string, got {raw!r}")
+    try:
+        return raw, parse_cosafe(raw)
+    except FormulaError as err:
+        raise w.error("[task].formula", f"= {raw!r}: column {err.column}: {err.message}\n"
+                                        f"{err.snippet}", hint=err.hint) from None
+
+
+def _task_table(w: _Where, raw: Any, grid: StateGrid) -> dict[str, Any]:
+    key = "[task]"
+    t = w.table(raw, key, {"formula", "horizon", "initial", "probability"},
+                {"formula", "horizon", "initial", "probability"})
+    horizon = w.integer(t["horizon"], f"{key}.horizon", 1)
+    p = w.number(t["probability"], f"{key}.probability")
+    if not 0.0 <= p <= 1.0:
+        raise w.error(f"{key}.probability", f"must lie in [0, 1], got {p}")
+    if not isinstance(t["initial"], list) or not t["initial"]:
+        raise w.error(f"{key}.initial", f"must be a non-empty list of boxes, got {t['initial']!r}")
+    initial = tuple(w.box(b, f"{key}.initial[{i}]", grid.n) for i, b in enumerate(t["initial"]))
+    for i, b in enumerate(initial):
+        if not grid.box.contains_box(b):
+            raise w.error(f"{key}.initial[{i}]",
+                          f"= {list(b.lower)}..{list(b.upper)} is not inside "
+                          f"X = {list(grid.lower)}..{list(grid.upper)}")
+    return {"horizon": horizon, "probability": p, "initial": initial}
+
+
+def loads_task(text: str, path: str = "<spec>", data: bytes | None = None) -> Task:
+    """Load a task from TOML text; ``path`` names the file in messages."""
+    w = _Where(path)
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SpecError(f"{path}: not valid TOML: {exc}") from None
+    w.table(raw, "the spec", _TOP, _TOP)
+    if not isinstance(raw["name"], str) or not raw["name"]:
+        raise w.error("name", f"must be a non-empty string, got {raw['name']!r}")
+    grid = _state_grid(w, raw["state_space"])
+    controllers = _controller_grid(w, raw["controller_space"], grid.n)
+    folder = Path(path).parent if path != "<spec>" else Path.cwd()
+    dynamics = _dynamics(w, raw["dynamics"], grid.n, controllers.m, folder)
+    _probe_model(w, dynamics, grid, controllers)
+    props = _propositions(w, raw["propositions"], grid.n)
+    text_formula, formula = _formula(w, raw["task"].get("formula") if isinstance(
+        raw["task"], dict) else None)
+    task = _task_table(w, raw["task"], grid)
+    labelling = label_cells(grid, dict(props), formula, where=path)
+    x0, warnings = initial_cells(grid, task["initial"], where=path)
+    warnings += _horizon_warning(path, formula, task["horizon"])
+    warnings += [f"{path}: [propositions].{name} is defined but the formula does not use it"
+                 for name, _ in props if name not in ast.propositions(formula)]
+    return Task(
+        name=raw["name"], path=Path(path) if path != "<spec>" else None,
+        sha256=sha256_hex(data if data is not None else text.encode("utf-8")),
+        state_grid=grid, controller_grid=controllers, dynamics=dynamics, propositions=props,
+        formula=text_formula, horizon=task["horizon"], initial=task["initial"],
+        probability=task["probability"], labelling=labelling, x0=np.asarray(x0),
+        warnings=tuple(warnings),
+    )
+
+
+def _horizon_warning(path: str, formula: ast.Formula, horizon: int) -> list[str]:
+    d = ast.depth(formula)
+    if math.isfinite(d) and horizon < d:
+        return [f"{path}: [task].horizon = {horizon} is below the formula's depth {int(d)}; "
+                "satisfaction within the horizon is stricter than the formula"]
+    return []
+
+
+def load_task(path: str | Path) -> Task:
+    """Load and validate the task spec at ``path``."""
+    p = Path(path)
+    try:
+        data = p.read_bytes()
+    except OSError as exc:
+        raise SpecError(f"cannot read the spec {p}: {exc.strerror}",
+                        hint="check the path; specs are TOML files (see specs/).") from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise SpecError(f"{p}: not UTF-8 text ({exc.reason} at byte {exc.start})") from None
+    return loads_task(text, str(p), data)

@@ -1,0 +1,67 @@
+"""The task spec as frozen data (DESIGN.md section 3)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nsverify.geometry import Box, ControllerGrid, Labelling, StateGrid
+
+__all__ = ["BUILTIN_MODELS", "Dynamics", "GPConfig", "Task"]
+
+BUILTIN_MODELS = ("dubins", "integrator", "unicycle2d")
+
+
+@dataclass(frozen=True)
+class GPConfig:
+    """Learn the mean model error from data: arrays X [k,n], U [k,m], Y [k,n] in ``data``."""
+
+    data: Path
+    length_scale: tuple[float, ...] | None
+
+
+@dataclass(frozen=True)
+class Dynamics:
+    """``x' ~ N(f(x,u) + μ_g(x,u), diag(noise_std²))``."""
+
+    model: str
+    params: tuple[tuple[str, Any], ...]
+    noise_std: tuple[float, ...]
+    gp: GPConfig | None = None
+
+    def param(self, name: str, default: Any) -> Any:
+        return dict(self.params).get(name, default)
+
+
+@dataclass(frozen=True, eq=False)
+class Task:
+    """A loaded, validated task; ``labelling`` and ``x0`` are derived at load time."""
+
+    name: str
+    path: Path | None
+    sha256: str
+    state_grid: StateGrid
+    controller_grid: ControllerGrid
+    dynamics: Dynamics
+    propositions: tuple[tuple[str, tuple[Box, ...]], ...]
+    formula: str
+    horizon: int
+    initial: tuple[Box, ...]
+    probability: float
+    labelling: Labelling
+    x0: np.ndarray
+    warnings: tuple[str, ...] = ()
+
+    @property
+    def n(self) -> int:
+        return self.state_grid.n
+
+    @property
+    def m(self) -> int:
+        return self.controller_grid.m
+
+    def regions(self) -> dict[str, tuple[Box, ...]]:
+        return dict(self.propositions)

@@ -1,0 +1,162 @@
+"""The Gaussian-kernel MDP: mass accounting, agreement with scipy and Monte Carlo."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.stats import binomtest, multivariate_normal
+
+from nsverify.abstraction import KernelOptions, build_mdp, load_mdp, save_mdp
+from nsverify.cli import main
+from nsverify.dynamics import build_model
+from nsverify.errors import InputError
+from nsverify.geometry import kappa
+from nsverify.spec import Task, loads_task
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def unicycle_task(cells: tuple[int, int], sigma: tuple[float, float], periodic: bool = False,
+                  speed: tuple[float, float] = (0.0, 1.0), heading_cells: int = 4) -> Task:
+    per = "true" if periodic else "false"
+    text = f"""
+name = "t"
+[state_space]
+lower = [0.0, 0.0]
+upper = [2.0, 1.0]
+cells = [{cells[0]}, {cells[1]}]
+periodic = [{per}, false]
+[controller_space]
+lower = [[-0.01, -0.01, {speed[0]}], [-0.01, -0.01, 0.0]]
+upper = [[0.01, 0.01, {speed[1]}], [0.01, 0.01, 6.283185307179586]]
+cells = [[1, 1, 2], [1, 1, {heading_cells}]]
+[dynamics]
+model = "unicycle2d"
+params = {{ dt = 0.5 }}
+noise_std = [{sigma[0]}, {sigma[1]}]
+[propositions]
+goal = [ {{ lower = [1.5, 0.5], upper = [2.0, 1.0] }} ]
+[task]
+formula = "F[0,3] goal"
+horizon = 3
+initial = [ {{ lower = [0.0, 0.0], upper = [2.0, 1.0] }} ]
+probability = 0.5
+"""
+    return loads_task(text)
+
+
+def _means(task: Task) -> np.ndarray:
+    model = build_model(task.dynamics, task.n, task.m)
+    z = np.repeat(task.state_grid.all_centers(), task.controller_grid.n_partitions, axis=0)
+    params = np.tile(task.controller_grid.all_centers(), (task.state_grid.n_cells, 1, 1))
+    return model.f(z, kappa(z, params))
+
+
+@given(st.tuples(st.integers(1, 6), st.integers(1, 6)),
+       st.tuples(st.floats(0.01, 0.6), st.floats(0.01, 0.6)), st.booleans(),
+       st.sampled_from([0.0, 1e-9, 1e-6, 1e-3]))
+@settings(max_examples=60, deadline=None)
+def test_stored_plus_lost_is_one(cells: tuple[int, int], sigma: tuple[float, float],
+                                 periodic: bool, truncation: float) -> None:
+    task = unicycle_task(cells, sigma, periodic)
+    mdp = build_mdp(task, options=KernelOptions(truncation=truncation, rows_per_chunk=7))
+    total = np.asarray(mdp.matrix.sum(axis=1)).ravel() + mdp.lost
+    assert np.max(np.abs(total - 1.0)) < 1e-12
+    assert np.all(mdp.matrix.data >= truncation) and np.all(mdp.lost >= -1e-15)
+    assert np.all(mdp.outside <= mdp.lost + 1e-15)
+
+
+def test_rows_equal_scipy_box_integrals() -> None:
+    task = unicycle_task((4, 3), (0.2, 0.15))
+    mdp = build_mdp(task, options=KernelOptions(truncation=0.0))
+    means, grid = _means(task), task.state_grid
+    sigma = np.asarray(task.dynamics.noise_std)
+    rng = np.random.default_rng(3)
+    for row in rng.choice(mdp.matrix.shape[0], size=6, replace=False):
+        dense = mdp.matrix[[row], :].toarray().ravel()
+        mvn = multivariate_normal(mean=means[row], cov=np.diag(sigma**2))
+        for q in range(grid.n_cells):
+            lo, hi = grid.cell_bounds(q)
+            assert dense[q] == pytest.approx(mvn.cdf(hi[0], lower_limit=lo[0]), abs=1e-12)
+        inside = mvn.cdf(np.asarray(grid.upper), lower_limit=np.asarray(grid.lower))
+        assert mdp.outside[row] == pytest.approx(1 - inside, abs=1e-12)
+
+
+def test_rows_match_monte_carlo() -> None:
+    task = unicycle_task((5, 4), (0.12, 0.1), periodic=True)
+    mdp = build_mdp(task, options=KernelOptions(truncation=1e-9))
+    means, grid = _means(task), task.state_grid
+    sigma = np.asarray(task.dynamics.noise_std)
+    rng = np.random.default_rng(7)
+    draws = 20000
+    for row in (0, 17, 55, 123):
+        samples = means[row] + sigma * rng.standard_normal((draws, 2))
+        cells = grid.abs(samples)
+        dense = mdp.matrix[[row], :].toarray().ravel()
+        for q in range(grid.n_cells):
+            hits = int(np.sum(cells == q))
+            ci = binomtest(hits, draws).proportion_ci(0.9999)
+            assert ci.low - 1e-9 <= dense[q] <= ci.high + 1e-9, (row, q, hits, dense[q])
+        lost_hits = int(np.sum(cells < 0))
+        ci = binomtest(lost_hits, draws).proportion_ci(0.9999)
+        assert ci.low - 1e-9 <= mdp.lost[row] <= ci.high + 1e-9
+
+
+def test_periodic_axis_conserves_mass() -> None:
+    task = unicycle_task((3, 1), (0.5, 0.01), periodic=True, speed=(0.5, 1.0))
+    mdp = build_mdp(task, options=KernelOptions(truncation=0.0))
+    # x wraps, so only y can leave X: y stays near the centre 0.5 with sigma 0.01
+    assert np.max(mdp.outside) < 1e-12
+    total = np.asarray(mdp.matrix.sum(axis=1)).ravel()
+    assert np.min(total) > 1 - 1e-9
+
+
+def test_partition_lists_only_build_those_rows() -> None:
+    task = unicycle_task((3, 2), (0.1, 0.1))
+    full = build_mdp(task)
+    part = build_mdp(task, partitions={0: [1, 2], 4: [0]})
+    m = task.controller_grid.n_partitions
+    rows = [0 * m + 1, 0 * m + 2, 4 * m + 0]
+    assert part.available.sum() == 3 and all(part.available[rows])
+    dense_full, dense_part = full.matrix.toarray(), part.matrix.toarray()
+    assert np.array_equal(dense_full[rows], dense_part[rows])
+    others = np.setdiff1d(np.arange(part.matrix.shape[0]), rows)
+    assert np.all(dense_part[others] == 0) and np.all(part.lost[others] == 1)
+    with pytest.raises(InputError, match="outside the grids"):
+        build_mdp(task, partitions={99: [0]})
+
+
+def test_npz_round_trip_and_corruption(tmp_path: Path) -> None:
+    task = unicycle_task((3, 2), (0.1, 0.1))
+    mdp = build_mdp(task)
+    path = tmp_path / "m.npz"
+    save_mdp(mdp, path)
+    back = load_mdp(path)
+    assert (back.matrix != mdp.matrix).nnz == 0
+    assert np.array_equal(back.lost, mdp.lost) and np.array_equal(back.available, mdp.available)
+    with np.load(path) as f:
+        arrays = dict(f)
+    arrays["indices"] = arrays["indices"] + 1000
+    np.savez(tmp_path / "bad.npz", **arrays)
+    with pytest.raises(InputError, match="malformed"):
+        load_mdp(tmp_path / "bad.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(InputError, match="cannot read"):
+        load_mdp(tmp_path / "junk.npz")
+
+
+def test_cli_abstract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    out = tmp_path / "toy.npz"
+    assert main(["abstract", str(ROOT / "specs" / "toy_t1.toml"), "-o", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "stored nonzeros" in text
+    mdp = load_mdp(out)
+    assert mdp.matrix.shape == (12, 6)
+    # toy dynamics: from q1 (cell 0), P1 moves right (cell 2), P2 moves up (cell 1)
+    dense = mdp.matrix.toarray()
+    assert dense[0, 2] > 0.99 and dense[1, 1] > 0.99
+    assert main(["abstract", str(ROOT / "specs" / "toy_t1.toml"), "--truncation", "2"]) == 2

@@ -1,0 +1,116 @@
+"""Grids, abs/ct, periodic wrap, exact box relations and sound labelling."""
+
+from __future__ import annotations
+
+from itertools import product
+
+import numpy as np
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nsverify.geometry import (
+    Box,
+    ControllerGrid,
+    StateGrid,
+    cells_inside,
+    cells_meeting,
+    inside_union,
+    label_cells,
+)
+from nsverify.logic import parse_cosafe
+from tests.strategies import lattice_boxes, state_grids
+
+
+@given(state_grids(), st.data())
+@settings(max_examples=200, deadline=None)
+def test_abs_contains_point(grid: StateGrid, data: st.DataObject) -> None:
+    k = 20
+    u = np.array([[data.draw(st.floats(0, 1)) for _ in range(grid.n)] for _ in range(k)])
+    pts = np.asarray(grid.lower) + u * (np.asarray(grid.upper) - np.asarray(grid.lower))
+    q = grid.abs(pts)
+    assert np.all(q >= 0)
+    lo, hi = grid.cell_bounds(q)
+    wrapped = grid.wrap(pts)
+    assert np.all((lo <= wrapped) & (wrapped <= hi))
+    last = grid.unravel(q) == np.asarray(grid.cells) - 1
+    assert np.all((wrapped < hi) | last), "cells are half-open except the last"
+
+
+@given(state_grids())
+@settings(max_examples=200, deadline=None)
+def test_center_inverts_abs(grid: StateGrid) -> None:
+    q = np.arange(grid.n_cells)
+    assert np.array_equal(grid.abs(grid.center(q)), q)
+
+
+@given(state_grids(), st.integers(-3, 3))
+@settings(max_examples=200, deadline=None)
+def test_periodic_wrap(grid: StateGrid, turns: int) -> None:
+    q = np.arange(grid.n_cells)
+    shift = np.where(grid.periodic, turns * (np.asarray(grid.upper) - np.asarray(grid.lower)), 0)
+    assert np.array_equal(grid.abs(grid.center(q) + shift), q)
+
+
+def test_outside_is_minus_one() -> None:
+    grid = StateGrid((0.0, 0.0), (1.0, 1.0), (2, 2), (False, True))
+    pts = np.array([[1.5, 0.5], [-0.1, 0.5], [0.5, 1.5], [1.0, 1.0]])
+    assert grid.abs(pts).tolist() == [-1, -1, 3, 2]  # y wraps; x = 1.0 is in the closed last cell
+
+
+def test_controller_grid_row_major() -> None:
+    ctrl = ControllerGrid(((0.0, 0.0, -1.0),), ((1.0, 1.0, 1.0),), ((1, 2, 4),))
+    assert ctrl.n_partitions == 8
+    centers = ctrl.all_centers()
+    assert centers.shape == (8, 1, 3)
+    assert centers[1].tolist() == [[0.5, 0.25, -0.25]]
+    assert centers[4].tolist() == [[0.5, 0.75, -0.75]]
+    lo, hi = ctrl.bounds(7)
+    assert lo.tolist() == [[[0.0, 0.5, 0.5]]] and hi.tolist() == [[[1.0, 1.0, 1.0]]]
+
+
+def _brute_inside(cell: Box, boxes: list[Box]) -> bool:
+    """Cell inside union iff every point of a fine lattice (including the corners) is."""
+    axes = [np.linspace(lo, hi, 9) for lo, hi in zip(cell.lower, cell.upper, strict=True)]
+    pts = np.array(list(product(*axes)))
+    return bool(np.all(np.any([b.contains_points(pts) for b in boxes], axis=0)))
+
+
+@given(st.integers(1, 3).flatmap(lambda n: st.tuples(
+    lattice_boxes(n), st.lists(lattice_boxes(n), min_size=1, max_size=4))))
+@settings(max_examples=400, deadline=None)
+def test_inside_union_is_exact(args: tuple[Box, list[Box]]) -> None:
+    cell, boxes = args
+    assert inside_union(cell, boxes) == _brute_inside(cell, boxes)
+
+
+@given(st.integers(1, 3).flatmap(lambda n: st.lists(lattice_boxes(n), min_size=1, max_size=3)))
+@settings(max_examples=200, deadline=None)
+def test_grid_masks_match_box_relations(boxes: list[Box]) -> None:
+    n = boxes[0].dim
+    grid = StateGrid((0.0,) * n, (2.0,) * n, (4,) * n, (False,) * n)
+    inside, meets = cells_inside(grid, boxes), cells_meeting(grid, boxes)
+    for q in range(grid.n_cells):
+        cell = grid.cell_box(q)
+        assert inside[q] == _brute_inside(cell, boxes)
+        assert meets[q] == any(all(b.lower[d] < cell.upper[d] and b.upper[d] > cell.lower[d]
+                                   for d in range(n)) for b in boxes)
+
+
+@given(st.lists(lattice_boxes(2), min_size=1, max_size=3),
+       st.lists(lattice_boxes(2), min_size=1, max_size=3), st.data())
+@settings(max_examples=200, deadline=None)
+def test_labelling_polarity_is_sound(goal: list[Box], obs: list[Box], data: st.DataObject) -> None:
+    """Positive: labelled cells lie inside; negative: unlabelled cells' interiors avoid it."""
+    grid = StateGrid((0.0, 0.0), (2.0, 2.0), (4, 4), (False, False))
+    labelling = label_cells(grid, {"goal": goal, "obs": obs}, parse_cosafe("!obs U goal"))
+    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    for q in range(grid.n_cells):
+        lo, hi = grid.cell_bounds(q)
+        pts = lo + (hi - lo) * rng.uniform(0.001, 0.999, size=(64, 2))
+        letter = labelling.letter(q)
+        in_goal = np.any([b.contains_points(pts) for b in goal], axis=0)
+        in_obs = np.any([b.contains_points(pts) for b in obs], axis=0)
+        if "goal" in letter:
+            assert in_goal.all()
+        if "obs" not in letter:
+            assert not in_obs.any()
