@@ -65,6 +65,35 @@ def _add_abstract(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> N
     p.set_defaults(run=lambda a: _lazy("spec", "run_abstract")(a.file, a.output, a.truncation))
 
 
+def _add_check_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("check-library", help="certify every network of a library",
+                       description="Enumerate the linear regions of every network on its cell, "
+                                   "check each affine piece against its partition exactly, "
+                                   "optionally project, and write a certificate.")
+    p.add_argument("library", metavar="LIB")
+    p.add_argument("--spec", required=True, metavar="SPEC")
+    p.add_argument("--project", action="store_true", help="repair violating networks (LP)")
+    p.add_argument("-o", "--output", metavar="FIXED_LIB", help="folder for the repaired library")
+    p.add_argument("--certificate", metavar="CERT",
+                   help="certificate path (default: certificate.json in the library folder)")
+    p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.set_defaults(run=lambda a: _lazy("library", "run_check_library")(
+        a.library, a.spec, a.project, a.output, a.certificate, a.workers))
+
+
+def _add_random_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("random-library", help="write a random library for a spec (testing)",
+                       description="Random local networks for SPEC, for tests and benchmarks.")
+    p.add_argument("spec", metavar="SPEC")
+    p.add_argument("-o", "--output", required=True, metavar="LIB")
+    p.add_argument("--hidden", default="6", help="hidden layer sizes, e.g. 6 or 16,16")
+    p.add_argument("--entries", type=int, default=None, metavar="K",
+                   help="only K random (q, P) pairs (default: all)")
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(run=lambda a: _lazy("library", "run_random_library")(
+        a.spec, a.output, a.hidden, a.entries, a.seed))
+
+
 def _lazy(module: str, name: str) -> Callable[..., int]:
     """A command implementation, imported only when the command runs (fast --help)."""
     import importlib
@@ -80,8 +109,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"nsverify {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_abstract(sub)
+    _add_check_library(sub)
     _add_demo(sub)
     _add_dfa(sub)
+    _add_random_library(sub)
     _add_spec(sub)
     return parser
 

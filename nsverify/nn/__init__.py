@@ -1,0 +1,13 @@
+"""ReLU networks, libraries of local networks, and ONNX interop."""
+
+from nsverify.nn.library import (
+    LIBRARY_FORMAT,
+    Library,
+    load_library,
+    random_library,
+    save_library,
+)
+from nsverify.nn.network import ReluNetwork
+
+__all__ = ["LIBRARY_FORMAT", "Library", "ReluNetwork", "load_library", "random_library",
+           "save_library"]

@@ -1,0 +1,222 @@
+"""Producing certificates (DESIGN §6): enumerate, check exactly, project, record.
+
+For each library entry NN_(q,P): enumerate its regions on cell q, compute every
+region's ``K`` exactly (rationals from the float weights), and compare with the closed
+box P exactly.  If some region is outside and projection is requested, the LP of
+:mod:`nsverify.verify.projection` proposes a new output layer, and the exact check is
+repeated on it.  Statuses:
+
+``certified``                 every region's K is in P as the network stands;
+``projected-and-certified``   after projection (the entry's network was replaced);
+``violates``                  some region is outside P (no projection, or it did not help);
+``infeasible``                no output layer can put every region in P;
+``error``                     something failed (the reason says what).
+
+A certificate is a claim: the independent checker (``nsverify.checker``) re-derives it.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+import numpy as np
+
+from nsverify import __version__
+from nsverify.artifacts import canonical_json, write_atomic
+from nsverify.nn.network import ReluNetwork
+from nsverify.verify.projection import MARGINS, LPStatus, project
+from nsverify.verify.exact import Matrix, exact_K
+from nsverify.verify.regions import Region, enumerate_regions
+
+__all__ = ["CERTIFICATE_FORMAT", "EntryResult", "certificate_bytes", "certify_entry",
+           "exact_K", "rational", "write_certificate"]
+
+CERTIFICATE_FORMAT = "nsverify-certificate/1"
+
+
+def rational(value: Fraction | float | int) -> str:
+    """The "p/q" spelling of an exact rational (floats convert exactly).
+
+    >>> rational(0.5), rational(-3)
+    ('1/2', '-3/1')
+    """
+    f = Fraction(value)
+    return f"{f.numerator}/{f.denominator}"
+
+
+def _exact(a: np.ndarray) -> Matrix:
+    return [[Fraction(float(v)) for v in row] for row in np.atleast_2d(a)]
+
+
+def _violation(k: Matrix, lo: Matrix, hi: Matrix) -> Fraction:
+    """How far K lies outside [lo, hi] (0 if inside), in the max norm."""
+    worst = Fraction(0)
+    for kr, lr, hr in zip(k, lo, hi, strict=True):
+        for v, a, b in zip(kr, lr, hr, strict=True):
+            worst = max(worst, a - v, v - b)
+    return worst
+
+
+def _clearly_outside(ks: Sequence[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Float says some K misses P by far more than any rounding error (no exact step needed
+    to know that a repair is required; certification is always exact)."""
+    scale = 1e-9 * (1.0 + np.abs(np.concatenate([lo.ravel(), hi.ravel()])).max())
+    return any(float(np.max(np.maximum(lo - k, k - hi))) > scale for k in ks)
+
+
+def _lipschitz_bound(ks: Sequence[Matrix], n: int) -> Fraction:
+    """A rational L with L >= ||K'||_2 for every region (checked exactly for m = 1)."""
+    best = Fraction(0)
+    for k in ks:
+        prime = np.array([[float(v) for v in row[:n]] for row in k])
+        frob2 = sum((v * v for row in k for v in row[:n]), Fraction(0))
+        spectral = float(np.linalg.norm(prime, 2)) if prime.size else 0.0
+        guess = Fraction(math.nextafter(spectral * (1 + 1e-9) + 1e-300, math.inf))
+        if len(k) == 1:
+            while guess * guess < frob2:
+                guess *= Fraction(1 + 2**-40)
+        best = max(best, guess)
+    return best
+
+
+@dataclass(frozen=True, eq=False)
+class EntryResult:
+    """The certificate entry of one network, and its new output layer if projected."""
+
+    record: dict[str, Any]
+    new_weight: np.ndarray | None = None
+    new_bias: np.ndarray | None = None
+    regions: int = 0
+
+
+def _region_records(net: ReluNetwork, regions: Sequence[Region]) -> tuple[
+        list[dict[str, Any]], list[Matrix]]:
+    ks = [exact_K(net, r.pattern) for r in regions]
+    records = [{"pattern": r.pattern, "witness": [rational(float(v)) for v in r.witness],
+                "K": [[rational(v) for v in row] for row in k]} for r, k in zip(regions, ks,
+                                                                                 strict=True)]
+    return records, ks
+
+
+def _entry(q: int, p: int, status: str, records: list[dict[str, Any]], ks: Sequence[Matrix],
+           n: int, objective: float | None, reason: str | None) -> dict[str, Any]:
+    return {"q": q, "P": p, "status": status, "regions": records,
+            "lipschitz": rational(_lipschitz_bound(ks, n)) if ks else "0/1",
+            "projection_objective": objective, "reason": reason}
+
+
+def certify_entry(net: ReluNetwork, q: int, p: int, q_lower: np.ndarray, q_upper: np.ndarray,
+                  p_lower: np.ndarray, p_upper: np.ndarray, do_project: bool) -> EntryResult:
+    """Enumerate, check exactly, and (optionally) project one library entry."""
+    regions = enumerate_regions(net, q_lower, q_upper)
+    lo, hi = _exact(p_lower), _exact(p_upper)
+    if do_project and _clearly_outside([r.K for r in regions], p_lower, p_upper):
+        return _projected(net, q, p, regions, lo, hi, p_lower, p_upper,
+                          "some region is outside P (float check, margin 1e-9)")
+    records, ks = _region_records(net, regions)
+    worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
+    if worst == 0:
+        return EntryResult(_entry(q, p, "certified", records, ks, net.inputs, None, None),
+                           regions=len(regions))
+    outside = [r.pattern for r, k in zip(regions, ks, strict=True) if _violation(k, lo, hi) > 0]
+    why = f"{len(outside)} region(s) outside P by up to {float(worst):.3e} (max norm)"
+    if not do_project:
+        return EntryResult(_entry(q, p, "violates", records, ks, net.inputs, None, why),
+                           regions=len(regions))
+    return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why)
+
+
+def _violated_weights(regions: Sequence[Region], ks: Sequence[Matrix], lo: Matrix,
+                      hi: Matrix) -> set[tuple[int, int]]:
+    """Output weights (r, j) feeding a K' entry that misses P."""
+    n = regions[0].hidden_A.shape[1] if regions else 0
+    found = set()
+    for region, k in zip(regions, ks, strict=True):
+        for r, row in enumerate(k):
+            for d in range(n):
+                if not lo[r][d] <= row[d] <= hi[r][d]:
+                    found |= {(r, int(j)) for j in np.flatnonzero(region.hidden_A[:, d])}
+    return found
+
+
+def _pinned_plan(weight: np.ndarray, regions: Sequence[Region], ks: Sequence[Matrix],
+                 lo: Matrix, hi: Matrix) -> list[tuple[float, set[tuple[int, int]]]]:
+    """After a closed-box solution misses P by rounding: the weights it set to 0 are
+    likely forced to 0 (a K' entry on a face at 0); pin them exactly and shrink the
+    box again for the rest, then try pinning the weights behind the missed entries."""
+    zeros = {(int(r), int(j)) for r, j in zip(*np.nonzero(weight == 0.0), strict=True)}
+    plan = [(m, zeros) for m in MARGINS[:-1]] if zeros else []
+    more = zeros | _violated_weights(regions, ks, lo, hi)
+    if more != zeros:
+        plan += [(m, more) for m in MARGINS]
+    return plan
+
+
+def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matrix,
+              p_lower: np.ndarray, p_upper: np.ndarray) -> tuple[Any, str | None]:
+    """Margins in turn, then the closed box with more and more weights pinned to 0."""
+    plan: list[tuple[float, set[tuple[int, int]]]] = [(m, set()) for m in MARGINS]
+    last = None
+    while plan:
+        margin, zero = plan.pop(0)
+        proj = project(net, regions, p_lower, p_upper, margin, sorted(zero))
+        if proj.status is LPStatus.INFEASIBLE:
+            if margin == 0 and not zero:
+                return proj, None
+            continue
+        if proj.status is not LPStatus.OPTIMAL or proj.weight is None or proj.bias is None:
+            last = f"projection LP status {proj.status.value} (margin {margin})"
+            continue
+        fixed = net.with_output_layer(proj.weight, proj.bias)
+        floats = [proj.weight @ np.hstack([r.hidden_A, r.hidden_c[:, None]])
+                  + np.hstack([np.zeros((len(proj.bias), r.hidden_A.shape[1])),
+                               proj.bias[:, None]]) for r in regions]
+        if _clearly_outside(floats, p_lower, p_upper):
+            last = f"the projected layer (margin {margin}) misses P in floating point"
+            continue
+        ks = [exact_K(fixed, r.pattern) for r in regions]
+        worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
+        if worst == 0:
+            return proj, None
+        last = (f"the projected layer (margin {margin}, {len(zero)} weights pinned to 0) "
+                f"still misses P by {float(worst):.3e} in exact arithmetic")
+        if margin == 0 and not zero:
+            plan = _pinned_plan(proj.weight, regions, ks, lo, hi) + plan
+    return None, last
+
+
+def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], lo: Matrix,
+               hi: Matrix, p_lower: np.ndarray, p_upper: np.ndarray, why: str) -> EntryResult:
+    n = net.inputs
+    proj, failure = _attempts(net, regions, lo, hi, p_lower, p_upper)
+    if proj is not None and proj.status is LPStatus.INFEASIBLE:
+        records, ks = _region_records(net, regions)
+        return EntryResult(_entry(q, p, "infeasible", records, ks, n, None,
+                                  f"{why}; {proj.reason}"), regions=len(regions))
+    if proj is None:
+        records, ks = _region_records(net, regions)
+        return EntryResult(_entry(q, p, "violates", records, ks, n, None, f"{why}; {failure}"),
+                           regions=len(regions))
+    fixed = net.with_output_layer(proj.weight, proj.bias)
+    records, ks = _region_records(fixed, regions)
+    return EntryResult(_entry(q, p, "projected-and-certified", records, ks, n, proj.objective,
+                              why), proj.weight, proj.bias, len(regions))
+
+
+def certificate_bytes(entries: Iterable[dict[str, Any]], library_sha256: str, spec_sha256: str,
+                      options: dict[str, Any]) -> bytes:
+    doc = {"format": CERTIFICATE_FORMAT, "library_sha256": library_sha256,
+           "spec_sha256": spec_sha256,
+           "producer": {"version": __version__, "options": options,
+                        "solver": "scipy.optimize.linprog (HiGHS)"},
+           "entries": sorted(entries, key=lambda e: (e["q"], e["P"]))}
+    return canonical_json(doc)
+
+
+def write_certificate(path: str, entries: Iterable[dict[str, Any]], library_sha256: str,
+                      spec_sha256: str, options: dict[str, Any]) -> None:
+    write_atomic(path, certificate_bytes(entries, library_sha256, spec_sha256, options))

@@ -1,0 +1,66 @@
+"""Exact affine maps of a ReLU network on an activation pattern, in integer arithmetic.
+
+Every float64 is an integer times a power of two, so a layer is ``W = Wz / 2^s`` with
+an integer matrix ``Wz``.  Composing layers multiplies integer matrices and adds
+exponents; one :class:`fractions.Fraction` per entry is built only at the end.  This is
+the same exact value as rational arithmetic on ``Fraction(float)`` weights, about 20x
+faster.
+
+>>> from nsverify.nn import ReluNetwork
+>>> net = ReluNetwork.from_layers([([[0.5, -1.0]], [0.25]), ([[3.0]], [0.1])])
+>>> [[str(v) for v in row] for row in exact_K(net, "1")]
+[['3/2', '-3', '30624477466119373/36028797018963968']]
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+
+import numpy as np
+
+from nsverify.nn.network import ReluNetwork
+
+__all__ = ["Matrix", "dyadic", "exact_K"]
+
+Matrix = list[list[Fraction]]
+
+
+def dyadic(values: np.ndarray) -> tuple[list[list[int]], int]:
+    """Integers ``Z`` and an exponent ``s`` with ``values == Z / 2**s`` exactly."""
+    rows = np.atleast_2d(np.asarray(values, dtype=np.float64))
+    ratios = [[float(v).as_integer_ratio() for v in row] for row in rows]
+    s = max((den.bit_length() - 1 for row in ratios for _, den in row), default=0)
+    return [[num << (s - (den.bit_length() - 1)) for num, den in row] for row in ratios], s
+
+
+def _matmul(w: list[list[int]], a: list[list[int]]) -> list[list[int]]:
+    cols = list(zip(*a, strict=True)) if a else []
+    return [[sum(x * y for x, y in zip(row, col, strict=True)) for col in cols] for row in w]
+
+
+def exact_K(net: ReluNetwork, pattern: str) -> Matrix:
+    """``[K' | b']`` of ``net`` on the region with ``pattern``, exactly."""
+    n = net.inputs
+    a = [[int(i == j) for j in range(n)] for i in range(n)]
+    c = [0] * n
+    scale = 0  # the affine map is (a, c) / 2**scale
+    bit = 0
+    last = len(net.weights) - 1
+    for layer, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+        wz, s = dyadic(w)
+        (bz,), t = dyadic(b[None, :])
+        za = _matmul(wz, a)
+        zc = [sum(x * y for x, y in zip(row, c, strict=True)) for row in wz]
+        new = max(scale + s, t)
+        za = [[v << (new - scale - s) for v in row] for row in za]
+        zc = [(v << (new - scale - s)) + (bv << (new - t)) for v, bv in zip(zc, bz, strict=True)]
+        if layer == last:
+            den = 1 << new
+            return [[Fraction(v, den) for v in row] + [Fraction(cv, den)]
+                    for row, cv in zip(za, zc, strict=True)]
+        on = [pattern[bit + r] == "1" for r in range(len(wz))]
+        bit += len(wz)
+        a = [row if on[r] else [0] * n for r, row in enumerate(za)]
+        c = [v if on[r] else 0 for r, v in enumerate(zc)]
+        scale = new
+    raise AssertionError("unreachable")

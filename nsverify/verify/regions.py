@@ -1,0 +1,169 @@
+"""Enumerating the linear regions of a ReLU network restricted to a box.
+
+A region is an activation pattern whose set meets the box q in a full-dimensional set;
+on it the network is the affine map ``K = [K' | b']``.  The enumerator keeps every
+piece as its vertex list and, for each vertex, the set of constraints tight there
+(box faces ``0..2n-1``; neuron ``k``'s hyperplane is ``2n + k``).  Neurons are processed
+layer by layer: on a piece, a neuron's pre-activation is affine, so its values at the
+vertices decide it.
+
+* all values ``>= -τ`` and some ``> τ``: the neuron is active on the piece ("1");
+* no value ``> τ``: inactive ("0"; this includes a pre-activation that is ~0 on the piece);
+* otherwise the piece is cut in two.  New vertices lie on the edges that cross the
+  hyperplane; two vertices span an edge iff no third vertex is tight on every
+  constraint tight at both (the double-description adjacency test), so no LP is needed.
+
+``τ`` is 1e-13 of the function's scale on q: only pieces thinner than about 1e-13 of
+the box could be missed, and regions of width 1e-9 are found.  The result is a claim
+for the exact checker, which proves (or refutes) that the regions cover q.
+
+>>> from nsverify.nn import ReluNetwork
+>>> net = ReluNetwork.from_layers([([[1.0, 0.0], [0.0, 1.0]], [0.0, 0.0]), ([[1.0, 1.0]], [0.0])])
+>>> regions = enumerate_regions(net, np.array([-1.0, -1.0]), np.array([1.0, 1.0]))
+>>> sorted(r.pattern for r in regions)
+['00', '01', '10', '11']
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nsverify.nn.network import ReluNetwork
+
+__all__ = ["Region", "enumerate_regions", "pattern_at"]
+
+RELATIVE_TOLERANCE = 1e-13
+
+
+@dataclass(frozen=True, eq=False)
+class Region:
+    """One linear region of a network on a box."""
+
+    pattern: str
+    K: np.ndarray  # [m, n+1]
+    hidden_A: np.ndarray  # [h_F, n]: last hidden layer h(x) = A x + c on the region
+    hidden_c: np.ndarray  # [h_F]
+    witness: np.ndarray  # [n], a point strictly inside the region and q
+    vertices: np.ndarray  # [V, n], the vertices of region ∩ q
+    tight: tuple[frozenset[int], ...]
+
+    def hidden(self, x: np.ndarray) -> np.ndarray:
+        return np.maximum(np.atleast_2d(x) @ self.hidden_A.T + self.hidden_c, 0.0)
+
+
+@dataclass
+class _Piece:
+    verts: np.ndarray
+    tight: list[frozenset[int]]
+    bits: str
+    layer: int
+    neuron: int
+    A: np.ndarray  # input map of the current layer: h_{l-1}(x) = A x + c
+    c: np.ndarray
+
+
+def _box_vertices(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, list[frozenset[int]]]:
+    n = len(lower)
+    corners = np.array(np.meshgrid(*[[0, 1]] * n, indexing="ij")).reshape(n, -1).T
+    verts = np.where(corners == 1, upper, lower).astype(np.float64)
+    tight = [frozenset(2 * d + int(bit) for d, bit in enumerate(row)) for row in corners]
+    return verts, tight
+
+
+def _adjacent(tight: list[frozenset[int]], i: int, j: int, n: int) -> bool:
+    common = tight[i] & tight[j]
+    if len(common) < n - 1:
+        return False
+    return not any(k != i and k != j and common <= t for k, t in enumerate(tight))
+
+
+def _split(piece: _Piece, values: np.ndarray, tol: float, cid: int) -> tuple[
+        tuple[np.ndarray, list[frozenset[int]]], tuple[np.ndarray, list[frozenset[int]]]]:
+    """The two sub-pieces (value >= 0 and value <= 0) of a piece cut by a hyperplane."""
+    n = piece.verts.shape[1]
+    pos = np.flatnonzero(values > tol)
+    neg = np.flatnonzero(values < -tol)
+    zero = np.flatnonzero(np.abs(values) <= tol)
+    new_verts, new_tight = [], []
+    for i in pos:
+        for j in neg:
+            if _adjacent(piece.tight, int(i), int(j), n):
+                t = values[i] / (values[i] - values[j])
+                new_verts.append(piece.verts[i] + t * (piece.verts[j] - piece.verts[i]))
+                new_tight.append((piece.tight[i] & piece.tight[j]) | {cid})
+    on = [piece.tight[k] | {cid} for k in zero] + new_tight
+    on_verts = [piece.verts[zero], np.array(new_verts).reshape(-1, n)]
+    sides = []
+    for side in (pos, neg):
+        verts = np.vstack([piece.verts[side], *on_verts])
+        sides.append((verts, [piece.tight[k] for k in side] + on))
+    return sides[0], sides[1]
+
+
+def _next_layer(piece: _Piece, net: ReluNetwork) -> tuple[np.ndarray, np.ndarray]:
+    """The map of layer ``piece.layer``'s output (after ReLU with the decided bits)."""
+    w, b = net.weights[piece.layer], net.biases[piece.layer]
+    start = len(piece.bits) - w.shape[0]
+    mask = np.array([bit == "1" for bit in piece.bits[start:]], dtype=np.float64)
+    return (w @ piece.A) * mask[:, None], (w @ piece.c + b) * mask
+
+
+def _finish(piece: _Piece, net: ReluNetwork) -> Region:
+    w, b = net.weights[-1], net.biases[-1]
+    k = np.hstack([w @ piece.A, (w @ piece.c + b)[:, None]])
+    return Region(piece.bits, k, piece.A, piece.c, piece.verts.mean(axis=0), piece.verts,
+                  tuple(piece.tight))
+
+
+def _step(piece: _Piece, net: ReluNetwork, scale: float, offset: int) -> list[_Piece]:
+    """Decide or split on the next neuron of a piece; a finished piece moves to a new layer."""
+    if piece.neuron == net.weights[piece.layer].shape[0]:
+        a, c = _next_layer(piece, net)
+        return [_Piece(piece.verts, piece.tight, piece.bits, piece.layer + 1, 0, a, c)]
+    w, b = net.weights[piece.layer], net.biases[piece.layer]
+    row = w[piece.neuron] @ piece.A
+    const = float(w[piece.neuron] @ piece.c + b[piece.neuron])
+    values = piece.verts @ row + const
+    tol = RELATIVE_TOLERANCE * (float(np.abs(row).sum()) * scale + abs(const))
+    cid = offset + len(piece.bits)
+    nxt = piece.neuron + 1
+    if not np.any(values > tol):
+        return [_Piece(piece.verts, piece.tight, piece.bits + "0", piece.layer, nxt, piece.A, piece.c)]
+    if not np.any(values < -tol):
+        return [_Piece(piece.verts, piece.tight, piece.bits + "1", piece.layer, nxt, piece.A, piece.c)]
+    (pv, pt), (nv, nt) = _split(piece, values, tol, cid)
+    return [_Piece(pv, pt, piece.bits + "1", piece.layer, nxt, piece.A, piece.c),
+            _Piece(nv, nt, piece.bits + "0", piece.layer, nxt, piece.A, piece.c)]
+
+
+def enumerate_regions(net: ReluNetwork, lower: np.ndarray, upper: np.ndarray) -> list[Region]:
+    """All linear regions of ``net`` on the box ``[lower, upper]``."""
+    lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
+    n = len(lower)
+    verts, tight = _box_vertices(lower, upper)
+    scale = float(np.abs(np.vstack([lower, upper])).max()) + 1.0
+    stack = [_Piece(verts, tight, "", 0, 0, np.eye(n), np.zeros(n))]
+    done: list[Region] = []
+    while stack:
+        piece = stack.pop()
+        if piece.layer == len(net.weights) - 1:
+            done.append(_finish(piece, net))
+            continue
+        stack.extend(_step(piece, net, scale, 2 * n))
+    return sorted(done, key=lambda r: r.pattern)
+
+
+def pattern_at(net: ReluNetwork, x: np.ndarray) -> list[str]:
+    """The activation pattern ("1" = pre-activation > 0) at each row of ``x``."""
+    h = np.atleast_2d(np.asarray(x, dtype=np.float64))
+    bits = []
+    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
+        z = h @ w.T + b
+        bits.append(z > 0)
+        h = np.maximum(z, 0.0)
+    if not bits:
+        return [""] * len(h)
+    allbits = np.hstack(bits)
+    return ["".join("1" if v else "0" for v in row) for row in allbits]
