@@ -103,7 +103,8 @@ def _read_manifest(folder: Path) -> dict[str, Any]:
         manifest = json.loads(path.read_text("utf-8"))
     except FileNotFoundError:
         raise LibraryError(f"{folder} is not a library: {path.name} is missing",
-                           hint="a library folder holds manifest.json and weights.safetensors.")
+                           hint="a library folder holds manifest.json and "
+                                "weights.safetensors.") from None
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
         raise LibraryError(f"{path}: cannot read it as JSON: {exc}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != LIBRARY_FORMAT:

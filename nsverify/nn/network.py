@@ -62,8 +62,8 @@ class ReluNetwork:
 
     def with_output_layer(self, weight: np.ndarray, bias: np.ndarray) -> ReluNetwork:
         """The same hidden layers with a new output layer (what projection changes)."""
-        return ReluNetwork(self.weights[:-1] + (np.asarray(weight, dtype=np.float64),),
-                           self.biases[:-1] + (np.asarray(bias, dtype=np.float64),))
+        return ReluNetwork((*self.weights[:-1], np.asarray(weight, dtype=np.float64)),
+                           (*self.biases[:-1], np.asarray(bias, dtype=np.float64)))
 
     def is_finite(self) -> bool:
         return all(np.all(np.isfinite(a)) for a in (*self.weights, *self.biases))

@@ -28,8 +28,8 @@ import numpy as np
 from nsverify import __version__
 from nsverify.artifacts import canonical_json, write_atomic
 from nsverify.nn.network import ReluNetwork
-from nsverify.verify.projection import MARGINS, LPStatus, project
 from nsverify.verify.exact import Matrix, exact_K
+from nsverify.verify.projection import MARGINS, LPStatus, project
 from nsverify.verify.regions import Region, enumerate_regions
 
 __all__ = ["CERTIFICATE_FORMAT", "EntryResult", "certificate_bytes", "certify_entry",
@@ -75,7 +75,10 @@ def _lipschitz_bound(ks: Sequence[Matrix], n: int) -> Fraction:
         prime = np.array([[float(v) for v in row[:n]] for row in k])
         frob2 = sum((v * v for row in k for v in row[:n]), Fraction(0))
         spectral = float(np.linalg.norm(prime, 2)) if prime.size else 0.0
-        guess = Fraction(math.nextafter(spectral * (1 + 1e-9) + 1e-300, math.inf))
+        guess = Fraction(math.nextafter(spectral * (1 + 1e-9), math.inf)) if spectral else \
+            Fraction(0)
+        if frob2 and not guess:
+            guess = Fraction(math.nextafter(0.0, 1.0))
         if len(k) == 1:
             while guess * guess < frob2:
                 guess *= Fraction(1 + 2**-40)
@@ -115,8 +118,10 @@ def certify_entry(net: ReluNetwork, q: int, p: int, q_lower: np.ndarray, q_upper
     regions = enumerate_regions(net, q_lower, q_upper)
     lo, hi = _exact(p_lower), _exact(p_upper)
     if do_project and _clearly_outside([r.K for r in regions], p_lower, p_upper):
-        return _projected(net, q, p, regions, lo, hi, p_lower, p_upper,
-                          "some region is outside P (float check, margin 1e-9)")
+        gaps = [float(np.max(np.maximum(p_lower - r.K, r.K - p_upper))) for r in regions]
+        why = (f"{sum(g > 0 for g in gaps)} region(s) outside P by up to {max(gaps):.3e} "
+               "(max norm, float)")
+        return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why)
     records, ks = _region_records(net, regions)
     worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
     if worst == 0:

@@ -129,10 +129,10 @@ def _step(piece: _Piece, net: ReluNetwork, scale: float, offset: int) -> list[_P
     tol = RELATIVE_TOLERANCE * (float(np.abs(row).sum()) * scale + abs(const))
     cid = offset + len(piece.bits)
     nxt = piece.neuron + 1
-    if not np.any(values > tol):
-        return [_Piece(piece.verts, piece.tight, piece.bits + "0", piece.layer, nxt, piece.A, piece.c)]
-    if not np.any(values < -tol):
-        return [_Piece(piece.verts, piece.tight, piece.bits + "1", piece.layer, nxt, piece.A, piece.c)]
+    if not np.any(values > tol) or not np.any(values < -tol):
+        bit = "1" if np.any(values > tol) else "0"
+        return [_Piece(piece.verts, piece.tight, piece.bits + bit, piece.layer, nxt, piece.A,
+                       piece.c)]
     (pv, pt), (nv, nt) = _split(piece, values, tol, cid)
     return [_Piece(pv, pt, piece.bits + "1", piece.layer, nxt, piece.A, piece.c),
             _Piece(nv, nt, piece.bits + "0", piece.layer, nxt, piece.A, piece.c)]
