@@ -81,6 +81,41 @@ def _add_check_library(sub: argparse._SubParsersAction[argparse.ArgumentParser])
         a.library, a.spec, a.project, a.output, a.certificate, a.workers))
 
 
+def _add_check_certificate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("check-certificate", help="re-verify a certificate exactly",
+                       description="Re-verify every claim of CERT in exact arithmetic, "
+                                   "independently of the code that produced it.")
+    p.add_argument("certificate", metavar="CERT")
+    p.add_argument("--library", required=True, metavar="LIB")
+    p.add_argument("--spec", required=True, metavar="SPEC")
+    p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.set_defaults(run=lambda a: _lazy("checker", "run_check_certificate")(
+        a.certificate, a.library, a.spec, a.workers))
+
+
+def _positive_float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text}") from None
+
+
+def _add_bound(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("bound", help="Theorem 1/2 guarantee margins for a certified library",
+                       description="Compute the constants of Theorems 1 and 2 from the spec, "
+                                   "the verified certificate and the dynamics, run the DP, "
+                                   "and report guaranteed lower bounds per initial cell.")
+    p.add_argument("spec", metavar="SPEC")
+    p.add_argument("--library", required=True, metavar="LIB")
+    p.add_argument("--certificate", required=True, metavar="CERT")
+    p.add_argument("--plan", metavar="PLAN")
+    p.add_argument("--target-epsilon", type=_positive_float, metavar="E")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.set_defaults(run=lambda a: _lazy("bound", "run_bound")(
+        a.spec, a.library, a.certificate, a.plan, a.target_epsilon, a.json, a.workers))
+
+
 def _add_random_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("random-library", help="write a random library for a spec (testing)",
                        description="Random local networks for SPEC, for tests and benchmarks.")
@@ -109,6 +144,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"nsverify {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_abstract(sub)
+    _add_bound(sub)
+    _add_check_certificate(sub)
     _add_check_library(sub)
     _add_demo(sub)
     _add_dfa(sub)

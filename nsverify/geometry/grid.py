@@ -3,7 +3,8 @@
 Cells of a :class:`StateGrid` are indexed row-major (C order) over their per-axis
 indices.  ``abs(x)`` uses half-open cells ``[l, u)`` except the last cell of each axis,
 which is closed; a periodic axis first wraps ``x`` into ``[lower, upper)``.  Cell edges
-are ``numpy.linspace(lower, upper, cells + 1)`` and :meth:`StateGrid.abs` is exactly
+are ``lower + i * ((upper - lower) / cells)`` computed in float64 (the last edge is
+``upper``); these floats *are* the cells, and :meth:`StateGrid.abs` is exactly
 consistent with them (no rounding can put a point in a cell whose bounds exclude it).
 
 >>> g = StateGrid((0.0, 0.0), (1.0, 2.0), (2, 4), (False, False))
@@ -26,8 +27,11 @@ __all__ = ["ControllerGrid", "StateGrid", "kappa"]
 
 
 def _edges(lower: float, upper: float, cells: int) -> np.ndarray:
-    edges = np.linspace(lower, upper, cells + 1)
-    edges[0], edges[-1] = lower, upper
+    """Cell edges: ``lower + i * ((upper - lower) / cells)`` in float64, the last one
+    ``upper`` exactly.  The checker recomputes them with the same IEEE operations."""
+    step = (upper - lower) / cells
+    edges = lower + np.arange(cells + 1, dtype=np.float64) * step
+    edges[-1] = upper
     return edges
 
 

@@ -1,0 +1,12 @@
+"""Theorem 1 and 2 constants and guarantee margins (DESIGN §9)."""
+
+from nsverify.bounds.theorem import (
+    SQRT_2_OVER_PI,
+    Constants,
+    refinement_factor,
+    sqrt_upper,
+    theorem_constants,
+)
+
+__all__ = ["SQRT_2_OVER_PI", "Constants", "refinement_factor", "sqrt_upper",
+           "theorem_constants"]

@@ -1,0 +1,177 @@
+"""The constants of Theorems 1 and 2 (DESIGN §9), as rational upper bounds.
+
+Every irrational quantity is replaced by a rational upper bound (square roots checked
+exactly: ``r² >= x``), and every float input is taken at its exact value, so each
+reported constant is a true upper bound.
+
+* ``eta_q``: the largest half-diagonal ``max_x∈q ||x - ct(q)||₂`` over the cells;
+* ``eta_P``: the largest side of a partition box (``||K - K'||_max <= eta_P`` in one box);
+* ``L_X = sup_x∈X ||(x, 1)||₂`` (what the proof needs, as ``u = K'x + b' = K (x, 1)``);
+  ``L_X_paper = sup ||x||₂`` as the paper writes it;
+* ``L_P = sup ||K'||_F`` over the controller space (>= the spectral norm);
+* ``Lambda_i, B_i = sqrt(2/π) · max_d(1/σ_d) · Lip_x, Lip_u`` of the kernel mean on q_i
+  (the L1 distance of two Gaussians with one covariance is at most
+  ``sqrt(2/π) ||Σ^{-1/2}(μ1 - μ2)||₂``);
+* ``L_i``: the largest certified Lipschitz bound of the networks at q_i.
+
+Z-free bound.  In the proof of Theorem 1 the sum over s' of
+``∫ V(x', s') t⊗(dx', s' | x, s, u)`` is ``∫ V(x', δ(s, L(x'))) t(dx' | x, u)`` because
+the DFA successor is a function of x'; hence ``|Σ_s' ∫ V (t⊗_1 - t⊗_2)| <= ∫ |t_1 - t_2|``
+with V in [0, 1], and every factor Z in the induction can be dropped:
+``|Pr - V̂_0| <= H · Δ^NN``.  Both bounds are reported, clearly labelled.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from fractions import Fraction
+
+from nsverify.dynamics import build_model, fit_gp
+from nsverify.geometry import Box
+from nsverify.spec import Task
+
+__all__ = ["SQRT_2_OVER_PI", "Constants", "refinement_factor", "sqrt_upper",
+           "theorem_constants"]
+
+# sqrt(2/pi) = 0.797884560802865355879892...; this rational is above it.
+SQRT_2_OVER_PI = Fraction(797884560802866, 10**15)
+
+
+def sqrt_upper(value: Fraction) -> Fraction:
+    """A rational ``r >= sqrt(value)`` (checked exactly)."""
+    guess = Fraction(math.sqrt(float(value)))
+    while guess * guess < value:
+        guess *= 1 + Fraction(1, 2**50)
+    return guess
+
+
+@dataclass(frozen=True)
+class Constants:
+    """The constants at the worst cell, the bounds, and what they were computed from."""
+
+    eta_q: Fraction
+    eta_P: Fraction
+    L_X: Fraction
+    L_X_paper: Fraction
+    L_P: Fraction
+    Lambda: Fraction
+    B: Fraction
+    L: Fraction
+    delta_nn: Fraction
+    delta_star: Fraction
+    H: int
+    Z: int
+    n: int
+    m: int
+    worst_cell: int
+    cells_without_networks: int
+
+    @property
+    def bound_theorem1(self) -> Fraction:
+        return self.H * self.Z * self.delta_nn
+
+    @property
+    def bound_theorem2(self) -> Fraction:
+        return self.H * self.Z * (self.delta_nn + self.delta_star)
+
+    @property
+    def bound_z_free(self) -> Fraction:
+        return self.H * self.delta_nn
+
+
+def _edges_exact(lower: float, upper: float, cells: int) -> list[Fraction]:
+    step = (upper - lower) / cells
+    return [Fraction(lower + i * step) for i in range(cells)] + [Fraction(upper)]
+
+
+def _eta_q(task: Task) -> Fraction:
+    g = task.state_grid
+    widths = [max(b - a for a, b in itertools.pairwise(e))
+              for e in (_edges_exact(lo, hi, c) for lo, hi, c in zip(g.lower, g.upper, g.cells,
+                                                                      strict=True))]
+    return sqrt_upper(sum((w / 2) ** 2 for w in widths))
+
+
+def _eta_p(task: Task) -> Fraction:
+    c = task.controller_grid
+    lows = [v for row in c.lower for v in row]
+    highs = [v for row in c.upper for v in row]
+    return max(max(b - a for a, b in itertools.pairwise(e))
+               for e in (_edges_exact(lo, hi, k) for lo, hi, k in zip(lows, highs, c.flat_cells,
+                                                                      strict=True)))
+
+
+def _sup_square(lo: float, hi: float) -> Fraction:
+    return max(Fraction(lo) ** 2, Fraction(hi) ** 2)
+
+
+def _input_box(task: Task, cell: Box) -> Box:
+    """The range of u = K'x + b' over the controller space and x in the cell (interval)."""
+    c = task.controller_grid
+    lo, hi = [], []
+    for r in range(c.m):
+        a, b = 0.0, 0.0
+        for d in range(task.n + 1):
+            kl, ku = c.lower[r][d], c.upper[r][d]
+            xl, xu = (cell.lower[d], cell.upper[d]) if d < task.n else (1.0, 1.0)
+            products = [kl * xl, kl * xu, ku * xl, ku * xu]
+            a += min(products)
+            b += max(products)
+        lo.append(math.nextafter(a, -math.inf))
+        hi.append(math.nextafter(b, math.inf))
+    return Box(tuple(lo), tuple(hi))
+
+
+def _kernel_lipschitz(task: Task) -> list[tuple[Fraction, Fraction]] | None:
+    """Per cell (Lip_x, Lip_u) of the kernel mean, or None if not certifiable."""
+    model = build_model(task.dynamics, task.n, task.m)
+    if model.lipschitz is None:
+        return None
+    gp = Fraction(fit_gp(task.dynamics.gp, model).lipschitz()) if task.dynamics.gp else Fraction(0)
+    grid = task.state_grid
+    out = []
+    for q in range(grid.n_cells):
+        cell = grid.cell_box(q)
+        lx, lu = model.lipschitz(cell, _input_box(task, cell))
+        out.append((Fraction(lx) + gp, Fraction(lu) + gp))
+    return out
+
+
+def theorem_constants(task: Task, network_lipschitz: Mapping[int, Fraction],
+                      dfa_states: int) -> Constants | None:
+    """The constants of Theorems 1-2, or None when the dynamics has no declared
+    Lipschitz bounds (a user model without ``lipschitz``): then no bound is certified."""
+    lips = _kernel_lipschitz(task)
+    if lips is None:
+        return None
+    g, c = task.state_grid, task.controller_grid
+    eta_q, eta_p = _eta_q(task), _eta_p(task)
+    sq = sum((_sup_square(lo, hi) for lo, hi in zip(g.lower, g.upper, strict=True)), Fraction(0))
+    l_x, l_x_paper = sqrt_upper(sq + 1), sqrt_upper(sq)
+    l_p = sqrt_upper(sum((_sup_square(lo, hi) for rl, rh in zip(c.lower, c.upper, strict=True)
+                          for lo, hi in zip(rl[:-1], rh[:-1], strict=True)), Fraction(0)))
+    inv_sigma = max(1 / Fraction(s) for s in task.dynamics.noise_std)
+    root = sqrt_upper(Fraction(c.m * (task.n + 1)))
+    kernel = [(SQRT_2_OVER_PI * inv_sigma * lx, SQRT_2_OVER_PI * inv_sigma * lu)
+              for lx, lu in lips]
+    star = max(lam * eta_q + b * l_p * eta_q + 2 * root * l_x * b * eta_p for lam, b in kernel)
+    per_cell = {q: kernel[q][0] * eta_q + kernel[q][1] * l_i * eta_q
+                + root * l_x * kernel[q][1] * eta_p for q, l_i in network_lipschitz.items()
+                if 0 <= q < len(kernel)}
+    if not per_cell:
+        return None
+    worst = max(per_cell, key=lambda q: per_cell[q])
+    lam, b = kernel[worst]
+    return Constants(eta_q, eta_p, l_x, l_x_paper, l_p, lam, b, network_lipschitz[worst],
+                     per_cell[worst], star, task.horizon, dfa_states, task.n, c.m, worst,
+                     g.n_cells - len(network_lipschitz))
+
+
+def refinement_factor(constants: Constants, target: float) -> float:
+    """The factor r by which both grids must be refined (η_q, η_P -> η/r) for the
+    Theorem 1 bound to fall below ``target``, assuming the Lipschitz constants stay put."""
+    return float(constants.bound_theorem1) / target if target > 0 else float("inf")
+

@@ -1,0 +1,124 @@
+"""Independent recomputation of Δ^NN and the Z-free bound H·Δ^NN (DESIGN §9).
+
+Everything is re-derived from the raw spec and the *verified* network Lipschitz bounds:
+the grids' edges, the Gaussian kernel's constants, and the analytic Lipschitz bounds
+of the built-in models, written out again here:
+
+* dubins: ``L_x = (a + sqrt(a² + 4)) / 2`` with ``a = dt·v``, ``L_u = dt``;
+* integrator: ``L_x = 1``, ``L_u = r`` with ``r² I - BᵀB`` positive semidefinite (exact);
+* unicycle2d: ``L_x = 1``, ``L_u = dt·max(1, sup |u0|)`` over the inputs the controller
+  space can produce on the cell.
+
+A GP model error or a user model is not re-derived: the bound is then not certified.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+from fractions import Fraction
+from typing import Any
+
+from nsverify.checker.exact import is_psd, sqrt_upper
+from nsverify.checker.inputs import SpecData
+
+__all__ = ["CheckedBound", "recompute_bound"]
+
+SQRT_2_OVER_PI = Fraction(797884560802866, 10**15)  # > sqrt(2/pi) = 0.7978845608028653558...
+
+
+@dataclass(frozen=True)
+class CheckedBound:
+    certified: bool
+    reason: str
+    delta_nn: Fraction = Fraction(0)
+    bound_z_free: Fraction = Fraction(0)
+
+
+def _edges(lo: float, hi: float, cells: int) -> list[Fraction]:
+    step = (hi - lo) / cells
+    return [Fraction(lo + i * step) for i in range(cells)] + [Fraction(hi)]
+
+
+def _max_width(los: list[float], his: list[float], cells: list[int]) -> list[Fraction]:
+    out = []
+    for lo, hi, c in zip(los, his, cells, strict=True):
+        e = _edges(lo, hi, c)
+        out.append(max(b - a for a, b in itertools.pairwise(e)))
+    return out
+
+
+def _u0_sup(raw: dict[str, Any], cell_lo: list[Fraction], cell_hi: list[Fraction]) -> Fraction:
+    lo, hi = raw["controller_space"]["lower"][0], raw["controller_space"]["upper"][0]
+    total = Fraction(0)
+    for d, (kl, ku) in enumerate(zip(lo, hi, strict=True)):
+        xs = (cell_lo[d], cell_hi[d]) if d < len(cell_lo) else (Fraction(1), Fraction(1))
+        total += max(abs(Fraction(k) * x) for k in (kl, ku) for x in xs)
+    return total
+
+
+def _spectral_upper(gram: list[list[Fraction]]) -> Fraction:
+    """A rational r with r² I - G positive semidefinite (so r >= ||B||₂ for G = BᵀB),
+    started from the float eigenvalue and confirmed exactly."""
+    import numpy as np
+
+    top = float(np.linalg.eigvalsh(np.array([[float(v) for v in row] for row in gram])).max())
+    r = sqrt_upper(Fraction(max(top, 0.0)) * (1 + Fraction(1, 10**12)))
+    size = len(gram)
+    while not is_psd([[(r * r if i == j else Fraction(0)) - gram[i][j] for j in range(size)]
+                      for i in range(size)]):
+        r *= 1 + Fraction(1, 10**9)
+    return r
+
+
+def _model_lipschitz(raw: dict[str, Any], cell_lo: list[Fraction],
+                     cell_hi: list[Fraction]) -> tuple[Fraction, Fraction] | None:
+    dyn = raw["dynamics"]
+    params = dyn.get("params", {})
+    if "gp" in dyn:
+        return None
+    model = dyn["model"]
+    dt = Fraction(params.get("dt", 1.0))
+    if model == "dubins":
+        a = dt * Fraction(params.get("v", 0.3))
+        return (a + sqrt_upper(a * a + 4)) / 2, dt
+    if model == "unicycle2d":
+        return Fraction(1), dt * max(Fraction(1), _u0_sup(raw, cell_lo, cell_hi))
+    if model == "integrator":
+        n = len(cell_lo)
+        b = [[Fraction(v) for v in row] for row in params.get(
+            "B", [[float(i == j) for j in range(n)] for i in range(n)])]
+        gram = [[sum((b[k][i] * b[k][j] for k in range(len(b))), Fraction(0))
+                 for j in range(len(b[0]))] for i in range(len(b[0]))]
+        return Fraction(1), _spectral_upper(gram)
+    return None
+
+
+def recompute_bound(spec: SpecData, lipschitz: dict[int, Fraction]) -> CheckedBound:
+    """Δ^NN and H·Δ^NN over the cells that have verified networks."""
+    raw = spec.raw
+    if not lipschitz:
+        return CheckedBound(False, "no verified networks, so no Lipschitz constants")
+    ss, cs = raw["state_space"], raw["controller_space"]
+    widths = _max_width(ss["lower"], ss["upper"], ss["cells"])
+    eta_q = sqrt_upper(sum(((w / 2) ** 2 for w in widths), Fraction(0)))
+    flat = [(lo, hi, c) for rl, rh, rc in zip(cs["lower"], cs["upper"], cs["cells"], strict=True)
+            for lo, hi, c in zip(rl, rh, rc, strict=True)]
+    eta_p = max(_max_width([f[0] for f in flat], [f[1] for f in flat], [f[2] for f in flat]))
+    l_x = sqrt_upper(sum((max(Fraction(a) ** 2, Fraction(b) ** 2)
+                          for a, b in zip(ss["lower"], ss["upper"], strict=True)), Fraction(1)))
+    m, n = len(cs["lower"]), len(ss["lower"])
+    root = sqrt_upper(Fraction(m * (n + 1)))
+    inv_sigma = max(1 / Fraction(s) for s in raw["dynamics"]["noise_std"])
+    worst = Fraction(0)
+    for q, l_i in lipschitz.items():
+        lo, hi = (list(map(Fraction, v)) for v in spec.state_grid.box(q))
+        lips = _model_lipschitz(raw, lo, hi)
+        if lips is None:
+            return CheckedBound(False, f"model {raw['dynamics']['model']!r} (or its GP error) "
+                                       "has no Lipschitz bound the checker can re-derive")
+        lam, b = (SQRT_2_OVER_PI * inv_sigma * v for v in lips)
+        worst = max(worst, lam * eta_q + b * l_i * eta_q + root * l_x * b * eta_p)
+    horizon = int(raw["task"]["horizon"])
+    return CheckedBound(True, "recomputed from the spec and the verified Lipschitz bounds",
+                        worst, horizon * worst)

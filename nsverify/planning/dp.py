@@ -1,0 +1,66 @@
+"""The DP recursion of Alg. 3 (eq. abst_Q / abst_V) on the implicit product.
+
+``V̂_H = 1_G``; for k = H-1, ..., 0 and every non-accepting DFA state s,
+``Q_k(q, s, P) = Σ_q' t̂(q' | q, P) V̂_{k+1}(q', δ(s, L̂(q')))`` and
+``V̂_k(q, s) = max_P Q_k``, ``Γ̂_k(q, s) = argmax_P`` (ties: lowest partition index);
+accepting states have ``V̂ = 1`` and ``Γ̂ = -1``.  Per step, one sparse x dense product of
+the (N·M, N) matrix with ``W[q', s] = V̂_{k+1}(q', succ[s, q'])`` serves all DFA states.
+Lost mass (leaving X, truncation) is never stored, so it counts as failure.  Rows that
+were not built (``available = False``) are never selected.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nsverify.abstraction import FiniteMDP
+from nsverify.logic import DFA
+from nsverify.planning.product import label_successors
+
+__all__ = ["DPResult", "dp_plan", "initial_values"]
+
+
+@dataclass(frozen=True, eq=False)
+class DPResult:
+    policy: np.ndarray  # [H, N, Z] int32
+    values: np.ndarray  # [N, Z] float64: V̂_0
+    history: np.ndarray | None = None  # [H+1, N, Z] when requested
+
+
+def dp_plan(mdp: FiniteMDP, dfa: DFA, labels: np.ndarray, horizon: int,
+            keep_history: bool = False) -> DPResult:
+    """Run the DP for ``horizon`` steps."""
+    n, m, z = mdp.n_cells, mdp.n_partitions, dfa.n_states
+    accepting = np.zeros(z, dtype=bool)
+    accepting[list(dfa.accepting)] = True
+    live = np.flatnonzero(~accepting)
+    succ = label_successors(dfa, labels)[live]  # [live, N]
+    cells = np.arange(n)
+    value = np.where(accepting, 1.0, 0.0)[None, :].repeat(n, axis=0)
+    policy = np.full((horizon, n, z), -1, dtype=np.int32)
+    history = [value] if keep_history else []
+    blocked = ~mdp.available.reshape(n, m)
+    for k in range(horizon - 1, -1, -1):
+        w = value[cells[None, :], succ].T  # [N, live]
+        q = np.asarray(mdp.matrix @ w).reshape(n, m, len(live))
+        if blocked.any():
+            q[blocked] = -np.inf
+        best = np.argmax(q, axis=1)  # first maximum = lowest partition index
+        new = np.where(accepting, 1.0, 0.0)[None, :].repeat(n, axis=0)
+        new[:, live] = np.take_along_axis(q, best[:, None, :], axis=1)[:, 0, :]
+        new[:, live] = np.maximum(new[:, live], 0.0)
+        policy[k][:, live] = best
+        value = new
+        if keep_history:
+            history.append(value)
+    stacked = np.stack(history[::-1]) if keep_history else None
+    return DPResult(policy, value, stacked)
+
+
+def initial_values(result: DPResult, dfa: DFA, labels: np.ndarray,
+                   x0: np.ndarray) -> np.ndarray:
+    """``V̂_0(q0, δ(s0, L̂(q0)))`` for each initial cell q0."""
+    s = label_successors(dfa, labels)[dfa.initial, x0]
+    return result.values[x0, s]  # type: ignore[no-any-return]

@@ -1,0 +1,131 @@
+"""Theorem 1/2 constants on hand-computed examples, their monotonicity and ordering."""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import pytest
+
+from nsverify.bounds import SQRT_2_OVER_PI, theorem_constants
+from nsverify.checker.bounds import recompute_bound
+from nsverify.checker.inputs import read_spec
+from nsverify.spec import load_task, loads_task
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def line_spec(cells: int = 4, k_cells: int = 2, b_cells: int = 2, sigma: float = 0.1) -> str:
+    return f"""
+name = "line"
+[state_space]
+lower = [0.0]
+upper = [2.0]
+cells = [{cells}]
+[controller_space]
+lower = [[-0.5, -1.0]]
+upper = [[0.5, 1.0]]
+cells = [[{k_cells}, {b_cells}]]
+[dynamics]
+model = "integrator"
+params = {{ B = [[2.0]] }}
+noise_std = [{sigma}]
+[propositions]
+goal = [ {{ lower = [1.5], upper = [2.0] }} ]
+[task]
+formula = "F[0,3] goal"
+horizon = 5
+initial = [ {{ lower = [0.0], upper = [0.5] }} ]
+probability = 0.5
+"""
+
+
+def test_integrator_constants_by_hand() -> None:
+    task = loads_task(line_spec())
+    c = theorem_constants(task, {0: Fraction(1, 4), 1: Fraction(1, 2)}, dfa_states=3)
+    assert c is not None
+    # by hand: cells of width 0.5 -> eta_q = 0.25; partition sides 0.5 and 1.0 -> eta_P = 1
+    assert float(c.eta_q) == pytest.approx(0.25) and float(c.eta_P) == pytest.approx(1.0)
+    assert float(c.L_X) == pytest.approx(math.sqrt(4 + 1)) and float(c.L_X_paper) == 2.0
+    assert float(c.L_P) == pytest.approx(0.5)
+    k = math.sqrt(2 / math.pi) / 0.1
+    lam, b = k * 1.0, k * 2.0  # Lip_x f = 1, Lip_u f = ||B|| = 2
+    nn = lam * 0.25 + b * 0.5 * 0.25 + math.sqrt(2) * math.sqrt(5) * b * 1.0
+    star = lam * 0.25 + b * 0.5 * 0.25 + 2 * math.sqrt(2) * math.sqrt(5) * b * 1.0
+    assert float(c.delta_nn) == pytest.approx(nn, rel=1e-9)
+    assert c.delta_nn >= Fraction(nn) * (1 - Fraction(1, 10**12))
+    assert float(c.delta_star) == pytest.approx(star, rel=1e-9)
+    assert c.worst_cell == 1 and Fraction(1, 2) == c.L
+    assert float(c.bound_theorem1) == pytest.approx(5 * 3 * nn, rel=1e-9)
+    assert c.bound_z_free <= c.bound_theorem1 <= c.bound_theorem2
+
+
+def test_dubins_cell_constants() -> None:
+    task = load_task(ROOT / "specs" / "dubins.toml")
+    c = theorem_constants(task, {0: Fraction(1, 10)}, dfa_states=83)
+    assert c is not None
+    a = 0.3
+    lip_x = (a + math.sqrt(a * a + 4)) / 2
+    assert float(c.Lambda) == pytest.approx(math.sqrt(2 / math.pi) / 0.05 * lip_x, rel=1e-9)
+    assert float(c.B) == pytest.approx(math.sqrt(2 / math.pi) / 0.05 * 1.0, rel=1e-9)
+    half_diag = math.sqrt(0.25**2 + 0.25**2 + (math.pi / 8) ** 2)
+    assert float(c.eta_q) == pytest.approx(half_diag, rel=1e-12)
+    assert Fraction(math.sqrt(2 / math.pi)) < SQRT_2_OVER_PI
+
+
+@pytest.mark.parametrize(("coarse", "fine"), [((4, 2, 2), (8, 2, 2)), ((4, 2, 2), (4, 4, 4))])
+def test_monotone_in_grid_sizes(coarse: tuple[int, int, int], fine: tuple[int, int, int]) -> None:
+    a = theorem_constants(loads_task(line_spec(*coarse)),
+                          {q: Fraction(1, 4) for q in range(coarse[0])}, 3)
+    b = theorem_constants(loads_task(line_spec(*fine)),
+                          {q: Fraction(1, 4) for q in range(fine[0])}, 3)
+    assert a is not None and b is not None
+    assert b.delta_nn < a.delta_nn and b.delta_star < a.delta_star
+
+
+def test_checker_recomputes_the_z_free_bound(tmp_path: Path) -> None:
+    path = tmp_path / "line.toml"
+    path.write_text(line_spec())
+    task = load_task(path)
+    lips = {0: Fraction(1, 4), 1: Fraction(1, 2)}
+    c = theorem_constants(task, lips, 3)
+    checked = recompute_bound(read_spec(path), lips)
+    assert c is not None and checked.certified
+    assert abs(checked.bound_z_free - c.bound_z_free) <= c.bound_z_free * Fraction(1, 10**9)
+
+
+def test_user_model_without_lipschitz_is_not_certified(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.syspath_prepend(str(Path(__file__).parent / "assets"))
+    text = line_spec().replace('model = "integrator"\nparams = { B = [[2.0]] }',
+                               'model = "usermodels:drift"')
+    task = loads_task(text)
+    assert theorem_constants(task, {0: Fraction(1)}, 3) is None
+
+
+def test_bound_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    import json
+
+    from nsverify.cli import main
+    from nsverify.nn import random_library, save_library
+
+    spec = ROOT / "specs" / "toy_t1.toml"
+    task = load_task(spec)
+    pairs, nets = random_library(task.state_grid, task.controller_grid, (3,), seed=2)
+    save_library(tmp_path / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
+    assert main(["check-library", str(tmp_path / "lib"), "--spec", str(spec), "--project",
+                 "-o", str(tmp_path / "fixed")]) == 0
+    capsys.readouterr()
+    assert main(["bound", str(spec), "--library", str(tmp_path / "fixed"), "--certificate",
+                 str(tmp_path / "fixed" / "certificate.json"), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    for key in ("eta_q", "eta_P", "L_X", "L_X_paper", "L_P", "Lambda", "B", "L", "delta_nn",
+                "delta_star", "H", "Z", "n", "m", "bound_theorem1", "bound_theorem2",
+                "bound_z_free", "vacuous", "initial"):
+        assert key in doc, key
+    assert doc["bound_z_free"] <= doc["bound_theorem1"] <= doc["bound_theorem2"]
+    assert doc["checker"]["agrees"] and doc["vacuous"] == (doc["bound_theorem1"] >= 1)
+    assert doc["initial"][0]["q"] == 0 and 0.0 <= doc["initial"][0]["value"] <= 1.0
+    assert main(["bound", str(spec), "--library", str(tmp_path / "fixed"), "--certificate",
+                 str(tmp_path / "fixed" / "certificate.json"), "--target-epsilon", "0.1"]) == 0
+    assert "divide η_q and η_P by" in capsys.readouterr().out

@@ -1,0 +1,163 @@
+"""The independent checker: accepts what check-library produced, rejects every mutant."""
+
+from __future__ import annotations
+
+import json
+import math
+from fractions import Fraction
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nsverify.checker import check_certificate
+from nsverify.cli import main
+from nsverify.nn import ReluNetwork, random_library, save_library
+from nsverify.spec import load_task
+from tests.mutants import build_corpus
+
+ROOT = Path(__file__).resolve().parents[1]
+DUBINS = ROOT / "specs" / "dubins.toml"
+
+
+@pytest.fixture(scope="module")
+def certified(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+    """A projected, certified 6-network Dubins library and its certificate."""
+    folder = tmp_path_factory.mktemp("certified")
+    task = load_task(DUBINS)
+    pairs = [(0, 5), (11, 17), (55, 100), (400, 0), (401, 239), (799, 120)]
+    pairs, nets = random_library(task.state_grid, task.controller_grid, (6,), pairs, seed=11)
+    save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
+    assert main(["check-library", str(folder / "lib"), "--spec", str(DUBINS), "--project",
+                 "-o", str(folder / "fixed")]) == 0
+    return folder / "fixed" / "certificate.json", folder / "fixed"
+
+
+def test_valid_certificate_checks(certified: tuple[Path, Path]) -> None:
+    cert, lib = certified
+    report = check_certificate(cert, lib, DUBINS)
+    assert report.verified, report.failures()
+    assert len(report.entries) == 6 and all(e.seconds_z3 > 0 for e in report.entries)
+    assert all("coverage of q proved" in e.reason for e in report.entries)
+
+
+def test_every_mutant_is_rejected_with_its_reason(certified: tuple[Path, Path],
+                                                  tmp_path: Path) -> None:
+    cert, lib = certified
+    corpus = build_corpus(cert, lib, DUBINS, tmp_path)
+    assert len(corpus) >= 16
+    for name, mutant, library, expected in corpus:
+        report = check_certificate(mutant, library, DUBINS)
+        assert not report.verified, f"mutant {name} was accepted"
+        reasons = " | ".join(report.failures())
+        assert expected in reasons, f"mutant {name}: expected {expected!r}, got {reasons}"
+
+
+def _float_inside_exact_outside() -> tuple[float, float, float]:
+    """a, b with fl(a*b) rounded down: the float product equals the bound, exact is above."""
+    rng = np.random.default_rng(0)
+    while True:
+        a, b = float(rng.uniform(4, 5.5)), float(rng.uniform(4, 5.5))
+        if Fraction(a) * Fraction(b) - Fraction(a * b) > Fraction(5, 10**16):
+            return a, b, a * b
+
+
+def test_float_inside_exact_outside_is_rejected(tmp_path: Path) -> None:
+    a, b, hi = _float_inside_exact_outside()
+    gap = float(Fraction(a) * Fraction(b) - Fraction(hi))
+    assert 5e-16 < gap < 4e-15
+    spec = tmp_path / "line.toml"
+    spec.write_text(f"""
+name = "line"
+[state_space]
+lower = [0.0]
+upper = [1.0]
+cells = [1]
+[controller_space]
+lower = [[0.0, -10.0]]
+upper = [[{hi!r}, 10.0]]
+cells = [[1, 1]]
+[dynamics]
+model = "integrator"
+noise_std = [0.1]
+[propositions]
+goal = [ {{ lower = [0.9], upper = [1.0] }} ]
+[task]
+formula = "F[0,2] goal"
+horizon = 2
+initial = [ {{ lower = [0.0], upper = [1.0] }} ]
+probability = 0.5
+""")
+    task = load_task(spec)
+    net = ReluNetwork.from_layers([([[a]], [0.5]), ([[b]], [0.0])])
+    k_float = net.weights[1] @ net.weights[0]
+    assert k_float[0, 0] <= hi, "the float check says inside"
+    save_library(tmp_path / "lib", task.state_grid, task.controller_grid, [(0, 0)], [net],
+                 task.sha256)
+    cert = tmp_path / "cert.json"
+    assert main(["check-library", str(tmp_path / "lib"), "--spec", str(spec),
+                 "--certificate", str(cert)]) == 1, "the producer must not certify it"
+    doc = json.loads(cert.read_text())
+    assert doc["entries"][0]["status"] == "violates"
+    doc["entries"][0]["status"] = "certified"  # a forged claim
+    cert.write_text(json.dumps(doc))
+    report = check_certificate(cert, tmp_path / "lib", spec)
+    assert not report.verified
+    assert "above P's" in report.failures()[0] and f"by {gap:.3e}" in report.failures()[0]
+
+
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(4,), (6,), (3, 3)]))
+@settings(max_examples=8, deadline=None)
+def test_checker_accepts_what_check_library_produced(seed: int, hidden: tuple[int, ...]) -> None:
+    import tempfile
+
+    task = load_task(DUBINS)
+    rng = np.random.default_rng(seed)
+    pairs = [(int(rng.integers(800)), int(rng.integers(240))) for _ in range(3)]
+    pairs = sorted(set(pairs))
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        pairs, nets = random_library(task.state_grid, task.controller_grid, hidden, pairs,
+                                     seed=seed)
+        save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets,
+                     task.sha256)
+        code = main(["check-library", str(folder / "lib"), "--spec", str(DUBINS), "--project",
+                     "-o", str(folder / "fixed")])
+        report = check_certificate(folder / "fixed" / "certificate.json", folder / "fixed",
+                                   DUBINS)
+        doc = json.loads((folder / "fixed" / "certificate.json").read_text())
+        certified = {(e["q"], e["P"]) for e in doc["entries"]
+                     if e["status"] in ("certified", "projected-and-certified")}
+        verified = {(e.q, e.P) for e in report.entries if e.verified}
+        assert certified == verified, report.failures()
+        assert (code == 0) == (len(certified) == len(pairs))
+
+
+def test_check_certificate_cli(certified: tuple[Path, Path], tmp_path: Path,
+                               capsys: pytest.CaptureFixture[str]) -> None:
+    cert, lib = certified
+    assert main(["check-certificate", str(cert), "--library", str(lib), "--spec",
+                 str(DUBINS), "--workers", "2"]) == 0
+    assert "VERIFIED" in capsys.readouterr().out
+    doc = json.loads(cert.read_text())
+    doc["entries"][0]["lipschitz"] = "0/1"
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps(doc))
+    assert main(["check-certificate", str(bad), "--library", str(lib), "--spec",
+                 str(DUBINS)]) == 1
+    assert "lipschitz" in capsys.readouterr().out
+    (tmp_path / "junk.json").write_text("{")
+    assert main(["check-certificate", str(tmp_path / "junk.json"), "--library", str(lib),
+                 "--spec", str(DUBINS)]) == 2
+    assert "cannot read" in capsys.readouterr().err
+
+
+def test_lipschitz_psd_for_two_outputs() -> None:
+    from nsverify.checker.entries import Rejected, _check_lipschitz
+
+    k = [[Fraction(3), Fraction(0), Fraction(0)], [Fraction(0), Fraction(4), Fraction(1)]]
+    _check_lipschitz("4/1", [k], 2)
+    with pytest.raises(Rejected):
+        _check_lipschitz(f"{math.floor(4 * 2**20) - 1}/{2**20}", [k], 2)

@@ -1,0 +1,115 @@
+"""The DP planner against a straightforward materialised-product implementation."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.sparse as sp
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from nsverify.abstraction import FiniteMDP, build_mdp
+from nsverify.logic import compile_dfa
+from nsverify.planning import dp_plan, initial_values, label_successors, task_dfa
+from nsverify.spec import load_task
+from tests.strategies import cosafe_formulas
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def naive_dp(t: np.ndarray, dfa, labels: np.ndarray, horizon: int):  # type: ignore[no-untyped-def]
+    """Materialise t̂⊗ over (q, s) and recurse with plain loops."""
+    n, m, _ = t.shape
+    z = dfa.n_states
+    value = np.array([[1.0 if s in dfa.accepting else 0.0 for s in range(z)] for _ in range(n)])
+    policy = np.full((horizon, n, z), -1)
+    for k in range(horizon - 1, -1, -1):
+        new = value.copy()
+        for q in range(n):
+            for s in range(z):
+                if s in dfa.accepting:
+                    new[q, s] = 1.0
+                    continue
+                best, arg = -1.0, -1
+                for p in range(m):
+                    total = sum(t[q, p, q2] * value[q2, dfa.delta[s][labels[q2]]]
+                                for q2 in range(n))
+                    if total > best:
+                        best, arg = total, p
+                new[q, s], policy[k, q, s] = best, arg
+        value = new
+    return policy, value
+
+
+@st.composite
+def random_mdps(draw: st.DrawFn):  # type: ignore[no-untyped-def]
+    n, m = draw(st.integers(1, 5)), draw(st.integers(1, 3))
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    t = rng.uniform(0, 1, (n, m, n)) * (rng.uniform(0, 1, (n, m, n)) < 0.6)
+    t /= np.maximum(t.sum(axis=2, keepdims=True), 1e-12) * rng.uniform(1.0, 1.3, (n, m, 1))
+    t = np.round(t, 3)  # distinct sums: exact ties only where the rows really are equal
+    return t
+
+
+@given(random_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 5), st.data())
+@settings(max_examples=80, deadline=None)
+def test_dp_equals_naive(t: np.ndarray, formula, horizon: int, data) -> None:  # type: ignore[no-untyped-def]
+    n, m, _ = t.shape
+    letters = [frozenset(), frozenset({"a"}), frozenset({"b"})]
+    labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
+    dfa = compile_dfa(formula, letters)
+    mdp = FiniteMDP(sp.csr_array(t.reshape(n * m, n)), 1 - t.reshape(n * m, n).sum(1),
+                    np.zeros(n * m), np.ones(n * m, dtype=bool), n, m)
+    ours = dp_plan(mdp, dfa, labels, horizon, keep_history=True)
+    _policy, value = naive_dp(t, dfa, labels, horizon)
+    assert np.allclose(ours.values, value, atol=1e-12, rtol=0)
+    assert np.all((ours.values >= 0) & (ours.values <= 1 + 1e-12))
+    assert ours.history is not None
+    for k in range(horizon):  # the chosen partition attains V̂_k, and is the lowest such
+        nxt = ours.history[k + 1]
+        for q in range(n):
+            for s in range(dfa.n_states):
+                if s in dfa.accepting:
+                    assert ours.policy[k, q, s] == -1
+                    continue
+                qs = [sum(t[q, p, q2] * nxt[q2, dfa.delta[s][labels[q2]]] for q2 in range(n))
+                      for p in range(m)]
+                chosen = ours.policy[k, q, s]
+                assert abs(qs[chosen] - ours.history[k][q, s]) < 1e-12
+                assert all(qs[p] < qs[chosen] + 1e-12 for p in range(chosen))
+
+
+def test_values_monotone_in_horizon() -> None:
+    task = load_task(ROOT / "specs" / "integrator_n2.toml")
+    mdp, dfa = build_mdp(task), task_dfa(task)
+    labels = task.labelling.cell_letter
+    short = dp_plan(mdp, dfa, labels, 5, keep_history=True)
+    long = dp_plan(mdp, dfa, labels, 10)
+    assert np.all(long.values >= short.values - 1e-12)
+    assert short.history is not None and short.history.shape == (6, task.state_grid.n_cells,
+                                                                 dfa.n_states)
+
+
+@pytest.mark.parametrize(("spec", "first"), [("toy_t1", 0), ("toy_t2", 0), ("toy_t3", 0)])
+def test_toy_example_selections(spec: str, first: int) -> None:
+    """Fig. 1: from q1 each task is satisfied (probability ~1); in T1 the planner selects
+    NN_(q1, P1), as the paper's text says."""
+    task = load_task(ROOT / "specs" / f"{spec}.toml")
+    mdp, dfa = build_mdp(task), task_dfa(task)
+    labels = task.labelling.cell_letter
+    result = dp_plan(mdp, dfa, labels, task.horizon)
+    assert initial_values(result, dfa, labels, task.x0)[0] > 0.999
+    s0 = label_successors(dfa, labels)[dfa.initial, 0]
+    assert result.policy[0, 0, s0] == first
+
+
+def test_unavailable_rows_are_never_chosen() -> None:
+    task = load_task(ROOT / "specs" / "toy_t1.toml")
+    dfa = task_dfa(task)
+    labels = task.labelling.cell_letter
+    only_up = {q: [1] for q in range(6)}
+    result = dp_plan(build_mdp(task, partitions=only_up), dfa, labels, task.horizon)
+    live = [s for s in range(dfa.n_states) if s not in dfa.accepting]
+    assert np.all(result.policy[:, :, live] == 1)
