@@ -35,8 +35,11 @@ def _add_dfa(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
 
 def _add_demo(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("demo", help="a small end-to-end run on the shipped scenarios",
-                       description="Compile the shipped example formulas and print their DFAs.")
+                       description="Compile the example formulas, then certify, plan, "
+                                   "verify and simulate the paper's toy example end to end.")
     p.add_argument("--specs", metavar="DIR", help="the specs folder (default: the shipped one)")
+    p.add_argument("--out", metavar="DIR", default="nsverify-demo",
+                   help="where the demo's library, certificate and plan go")
     p.set_defaults(run=_run_demo)
 
 
@@ -116,6 +119,44 @@ def _add_bound(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         a.spec, a.library, a.certificate, a.plan, a.target_epsilon, a.json, a.workers))
 
 
+def _add_planning(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("keygen", help="create an Ed25519 key pair for signing plans")
+    p.add_argument("-o", "--output", required=True, metavar="KEY")
+    p.set_defaults(run=lambda a: _lazy("plan", "run_keygen")(a.output))
+    p = sub.add_parser("plan", help="DP over the product MDP; write a signed plan",
+                       description="Check the certificate, build the MDP over the verified "
+                                   "(q, P) pairs, run the DP of Alg. 3 and sign the plan.")
+    p.add_argument("spec", metavar="SPEC")
+    p.add_argument("--library", required=True, metavar="LIB")
+    p.add_argument("--certificate", required=True, metavar="CERT")
+    p.add_argument("--key", required=True, metavar="KEY")
+    p.add_argument("-o", "--output", required=True, metavar="PLAN")
+    p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.set_defaults(run=lambda a: _lazy("plan", "run_plan")(
+        a.spec, a.library, a.certificate, a.key, a.output, a.workers))
+    p = sub.add_parser("verify-plan", help="verify a signed plan (exit 0 / 1 / 2)")
+    p.add_argument("plan", metavar="PLAN")
+    p.add_argument("--public-key", required=True, metavar="PUB")
+    p.add_argument("--spec", metavar="SPEC")
+    p.add_argument("--library", metavar="LIB")
+    p.add_argument("--certificate", metavar="CERT")
+    p.add_argument("--recheck", action="store_true", help="re-run the DP and compare bits")
+    p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.set_defaults(run=lambda a: _lazy("plan", "run_verify_plan")(
+        a.plan, a.public_key, a.spec, a.library, a.certificate, a.recheck, a.workers))
+    p = sub.add_parser("simulate", help="Monte-Carlo closed-loop runs of a verified plan")
+    p.add_argument("plan", metavar="PLAN")
+    p.add_argument("--library", required=True, metavar="LIB")
+    p.add_argument("--spec", required=True, metavar="SPEC")
+    p.add_argument("--public-key", required=True, metavar="PUB")
+    p.add_argument("--episodes", type=int, default=1000, metavar="N")
+    p.add_argument("--seed", type=int, default=0, metavar="S")
+    p.add_argument("--plot", metavar="OUT.png")
+    p.add_argument("--value-plot", metavar="OUT.png")
+    p.set_defaults(run=lambda a: _lazy("plan", "run_simulate")(
+        a.plan, a.library, a.spec, a.public_key, a.episodes, a.seed, a.plot, a.value_plot))
+
+
 def _add_random_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("random-library", help="write a random library for a spec (testing)",
                        description="Random local networks for SPEC, for tests and benchmarks.")
@@ -149,6 +190,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_check_library(sub)
     _add_demo(sub)
     _add_dfa(sub)
+    _add_planning(sub)
     _add_random_library(sub)
     _add_spec(sub)
     return parser
@@ -164,7 +206,7 @@ def _run_dfa(args: argparse.Namespace) -> int:
 def _run_demo(args: argparse.Namespace) -> int:
     from nsverify.commands.demo import run_demo
 
-    return run_demo(args.specs)
+    return run_demo(args.specs, args.out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -22,6 +22,7 @@ __all__ = [
     "InputError",
     "LibraryError",
     "NsverifyError",
+    "PlanError",
     "SolverError",
     "SpecError",
     "UsageError",
@@ -103,6 +104,10 @@ class LibraryError(InputError):
 
 class CertificateError(InputError):
     """A certificate file cannot be read or does not have the documented form."""
+
+
+class PlanError(NsverifyError):
+    """A plan failed verification; the message names the check that failed."""
 
 
 class SolverError(NsverifyError):

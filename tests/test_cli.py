@@ -55,10 +55,13 @@ def test_bad_input_exits_2(argv: list[str], fragment: str,
     assert fragment in err and "Traceback" not in err
 
 
-def test_demo_runs(capsys: pytest.CaptureFixture[str]) -> None:
-    assert main(["demo"]) == 0
+@pytest.mark.slow
+def test_demo_runs(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["demo", "--out", str(tmp_path / "demo")]) == 0
     out = capsys.readouterr().out
     assert "reach-avoid" in out and "dubins-study1" in out
+    assert "VERIFIED" in out and "empirical satisfaction" in out
+    assert (tmp_path / "demo" / "trajectories.png").exists()
 
 
 def test_console_script_version() -> None:

@@ -113,3 +113,37 @@ def test_unavailable_rows_are_never_chosen() -> None:
     result = dp_plan(build_mdp(task, partitions=only_up), dfa, labels, task.horizon)
     live = [s for s in range(dfa.n_states) if s not in dfa.accepting]
     assert np.all(result.policy[:, :, live] == 1)
+
+
+@given(random_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 4), st.data())
+@settings(max_examples=25, deadline=None)
+def test_dp_equals_storm(t: np.ndarray, formula, horizon: int, data) -> None:  # type: ignore[no-untyped-def]
+    pytest.importorskip("stormpy", reason="Storm not installed: pip install stormpy==2.0.0")
+    import tempfile
+
+    from nsverify.planning.storm import explicit_product, storm_values
+
+    n, m, _ = t.shape
+    letters = [frozenset(), frozenset({"a"}), frozenset({"b"})]
+    labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
+    dfa = compile_dfa(formula, letters)
+    mdp = FiniteMDP(sp.csr_array(t.reshape(n * m, n)), 1 - t.reshape(n * m, n).sum(1),
+                    np.zeros(n * m), np.ones(n * m, dtype=bool), n, m)
+    ours = dp_plan(mdp, dfa, labels, horizon)
+    with tempfile.TemporaryDirectory() as tmp:
+        model = explicit_product(mdp, dfa, labels, f"{tmp}/product.drn")
+        theirs = storm_values(model, n, dfa.n_states, horizon)
+    assert np.allclose(ours.values, theirs, atol=1e-12, rtol=0)
+
+
+def test_toy_equals_storm(tmp_path: Path) -> None:
+    pytest.importorskip("stormpy", reason="Storm not installed: pip install stormpy==2.0.0")
+    from nsverify.planning.storm import explicit_product, storm_values
+
+    task = load_task(ROOT / "specs" / "toy_t2.toml")
+    mdp, dfa = build_mdp(task), task_dfa(task)
+    labels = task.labelling.cell_letter
+    ours = dp_plan(mdp, dfa, labels, task.horizon)
+    model = explicit_product(mdp, dfa, labels, str(tmp_path / "toy.drn"))
+    theirs = storm_values(model, mdp.n_cells, dfa.n_states, task.horizon)
+    assert np.allclose(ours.values, theirs, atol=1e-12, rtol=0)

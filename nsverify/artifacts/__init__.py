@@ -1,6 +1,10 @@
-"""Artifacts: canonical JSON, hashing and atomic file output (signing lands with plans)."""
+"""Artifacts: canonical JSON, hashing, atomic files, arrays in JSON, DSSE signing."""
 
+from nsverify.artifacts.arrays import decode_array, encode_array
 from nsverify.artifacts.canonical import canonical_json, sha256_hex
 from nsverify.artifacts.files import atomic_path, write_atomic
+from nsverify.artifacts.signing import keygen, load_public_key, load_signer, open_envelope, sign
 
-__all__ = ["atomic_path", "canonical_json", "sha256_hex", "write_atomic"]
+__all__ = ["atomic_path", "canonical_json", "decode_array", "encode_array", "keygen",
+           "load_public_key", "load_signer", "open_envelope", "sha256_hex", "sign",
+           "write_atomic"]

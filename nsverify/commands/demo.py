@@ -1,8 +1,11 @@
 """``nsverify demo``: a small end-to-end run on the shipped scenarios.
 
-Until the planner lands, the demo compiles the shipped example formulas
-(``specs/formulas.toml``) over their workspace alphabets and prints each DFA with a
-summary table.
+1. compile the shipped example formulas (``specs/formulas.toml``) to minimal DFAs;
+2. on the paper's toy example (task T1): create a random local-network library,
+   certify and repair it (``check-library --project``), re-verify the certificate with
+   the independent checker, sign a plan (``plan``), verify it, and simulate the
+   closed loop with a trajectory plot -- all files land in ``--out`` (default
+   ``nsverify-demo/``).
 """
 
 from __future__ import annotations
@@ -71,7 +74,34 @@ def _summary(rows: list[tuple[str, DFA, float]]) -> Table:
     return table
 
 
-def run_demo(specs: str | None) -> int:
+def _pipeline(folder: Path, out: Path, console: Console) -> int:
+    from nsverify.cli import main
+
+    spec = str(folder / "toy_t1.toml")
+    lib, fixed, key = str(out / "library"), str(out / "certified"), str(out / "key")
+    cert, plan = str(out / "certified" / "certificate.json"), str(out / "toy_t1.plan")
+    steps = [
+        ["random-library", spec, "-o", lib, "--hidden", "4", "--seed", "1"],
+        ["check-library", lib, "--spec", spec, "--project", "-o", fixed],
+        ["check-certificate", cert, "--library", fixed, "--spec", spec],
+        ["keygen", "-o", key],
+        ["plan", spec, "--library", fixed, "--certificate", cert, "--key", key, "-o", plan],
+        ["verify-plan", plan, "--public-key", f"{key}.pub", "--spec", spec, "--library",
+         fixed, "--certificate", cert, "--recheck"],
+        ["simulate", plan, "--library", fixed, "--spec", spec, "--public-key", f"{key}.pub",
+         "--episodes", "500", "--plot", str(out / "trajectories.png")],
+    ]
+    for argv in steps:
+        console.rule(f"nsverify {' '.join(argv[:1])}")
+        code = main(argv)
+        if code != 0:
+            console.print(f"[red]demo step failed[/red]: nsverify {' '.join(argv)} -> {code}")
+            return code
+    console.print(f"demo artifacts are in {out}/ (library, certificate, signed plan, plot)")
+    return 0
+
+
+def run_demo(specs: str | None, out: str = "nsverify-demo") -> int:
     folder = Path(specs) if specs else default_specs_dir()
     console = Console()
     rows = []
@@ -79,6 +109,9 @@ def run_demo(specs: str | None) -> int:
         start = time.perf_counter()
         dfa = compile_dfa(text, alphabet)
         rows.append((name, dfa, time.perf_counter() - start))
-        console.print(dfa_table(dfa))
+        if dfa.n_states <= 12:
+            console.print(dfa_table(dfa))
     console.print(_summary(rows))
-    return 0
+    target = Path(out)
+    target.mkdir(parents=True, exist_ok=True)
+    return _pipeline(folder, target, console)

@@ -1,0 +1,1 @@
+"""Plots (matplotlib, Agg backend) and tables; algorithms never plot."""

@@ -1,0 +1,172 @@
+"""Signed plans, the runtime planner and simulation."""
+
+from __future__ import annotations
+
+import base64
+import copy
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nsverify.abstraction import build_mdp
+from nsverify.artifacts import keygen, load_public_key, load_signer
+from nsverify.cli import main
+from nsverify.errors import PlanError
+from nsverify.nn import load_library, random_library, save_library
+from nsverify.planning import dp_plan, task_dfa
+from nsverify.planning.plan import build_payload, read_envelope, verify_plan, write_plan
+from nsverify.planning.runtime import ComposedPlanner
+from nsverify.planning.simulate import clopper_pearson, simulate, simulate_abstract
+from nsverify.spec import load_task
+
+ROOT = Path(__file__).resolve().parents[1]
+TOY = ROOT / "specs" / "toy_t1.toml"
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    folder = tmp_path_factory.mktemp("plan")
+    task = load_task(TOY)
+    pairs, nets = random_library(task.state_grid, task.controller_grid, (3,), seed=4)
+    save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
+    assert main(["check-library", str(folder / "lib"), "--spec", str(TOY), "--project",
+                 "-o", str(folder / "fixed")]) == 0
+    keygen(folder / "key")
+    other = folder / "other"
+    keygen(other)
+    paths = {"lib": folder / "fixed", "cert": folder / "fixed" / "certificate.json",
+             "key": folder / "key", "pub": folder / "key.pub", "other": Path(f"{other}.pub"),
+             "plan": folder / "toy.plan"}
+    assert main(["plan", str(TOY), "--library", str(paths["lib"]), "--certificate",
+                 str(paths["cert"]), "--key", str(paths["key"]), "-o", str(paths["plan"])]) == 0
+    return paths
+
+
+def test_round_trip_and_recheck(planned: dict[str, Path]) -> None:
+    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]), TOY,
+                       planned["lib"], planned["cert"])
+    assert plan.horizon == 3 and plan.policy.shape[0] == 3
+    assert (planned["key"].stat().st_mode & 0o777) == 0o600
+    assert main(["verify-plan", str(planned["plan"]), "--public-key", str(planned["pub"]),
+                 "--spec", str(TOY), "--library", str(planned["lib"]), "--certificate",
+                 str(planned["cert"]), "--recheck"]) == 0
+
+
+def _flip(envelope: dict, field: str, bit: int) -> dict:  # type: ignore[type-arg]
+    out = copy.deepcopy(envelope)
+    if field == "payload":
+        raw = bytearray(base64.b64decode(out["payload"]))
+        raw[bit // 8 % len(raw)] ^= 1 << (bit % 8)
+        out["payload"] = base64.b64encode(bytes(raw)).decode()
+    else:
+        raw = bytearray(base64.b64decode(out["signatures"][0]["sig"]))
+        raw[bit // 8 % len(raw)] ^= 1 << (bit % 8)
+        out["signatures"][0]["sig"] = base64.b64encode(bytes(raw)).decode()
+    return out
+
+
+def test_every_single_bit_flip_is_rejected(planned: dict[str, Path]) -> None:
+    envelope = read_envelope(planned["plan"])
+    key = load_public_key(planned["pub"])
+    payload_bits = len(base64.b64decode(envelope["payload"])) * 8
+    for bit in range(0, payload_bits, max(1, payload_bits // 400)):
+        with pytest.raises(PlanError, match="signature check failed"):
+            verify_plan(_flip(envelope, "payload", bit), key)
+    for bit in range(64 * 8):
+        with pytest.raises(PlanError, match="signature check failed"):
+            verify_plan(_flip(envelope, "sig", bit), key)
+
+
+def test_wrong_key_type_and_hashes(planned: dict[str, Path], tmp_path: Path) -> None:
+    envelope = read_envelope(planned["plan"])
+    with pytest.raises(PlanError, match="signature check failed"):
+        verify_plan(envelope, load_public_key(planned["other"]))
+    task = load_task(TOY)
+    signer = load_signer(planned["key"])
+    from nsverify.artifacts import sign
+
+    wrong_type = sign(base64.b64decode(envelope["payload"]), "application/json", signer)
+    with pytest.raises(PlanError, match="payload type check failed"):
+        verify_plan(wrong_type, load_public_key(planned["pub"]))
+    with pytest.raises(PlanError, match="spec hash check failed"):
+        verify_plan(envelope, load_public_key(planned["pub"]), ROOT / "specs" / "toy_t2.toml")
+    bad_cert = tmp_path / "cert.json"
+    bad_cert.write_bytes(planned["cert"].read_bytes() + b"\n")
+    with pytest.raises(PlanError, match="certificate hash check failed"):
+        verify_plan(envelope, load_public_key(planned["pub"]), certificate=bad_cert)
+    doc = json.loads(base64.b64decode(envelope["payload"]))
+    doc["values"]["sha256"] = "0" * 64
+    forged = sign(json.dumps(doc).encode(), "application/vnd.nsverify.plan+json", signer)
+    with pytest.raises(PlanError, match="hash check failed: the bytes of values"):
+        verify_plan(forged, load_public_key(planned["pub"]))
+    assert task.name == "toy_t1"
+
+
+def test_verify_plan_cli_exit_codes(planned: dict[str, Path], tmp_path: Path) -> None:
+    assert main(["verify-plan", str(planned["plan"]), "--public-key", str(planned["other"])]) == 1
+    (tmp_path / "junk.plan").write_text("{")
+    assert main(["verify-plan", str(tmp_path / "junk.plan"), "--public-key",
+                 str(planned["pub"])]) == 2
+
+
+def test_runtime_refuses_unverified_plans(planned: dict[str, Path], tmp_path: Path) -> None:
+    envelope = _flip(read_envelope(planned["plan"]), "payload", 100)
+    bad = tmp_path / "bad.plan"
+    bad.write_text(json.dumps(envelope))
+    assert main(["simulate", str(bad), "--library", str(planned["lib"]), "--spec", str(TOY),
+                 "--public-key", str(planned["pub"]), "--episodes", "5"]) == 1
+    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+    task = load_task(TOY)
+    other_lib = tmp_path / "otherlib"
+    pairs, nets = random_library(task.state_grid, task.controller_grid, (3,), seed=99)
+    save_library(other_lib, task.state_grid, task.controller_grid, pairs, nets, task.sha256)
+    with pytest.raises(PlanError, match="library hash check failed"):
+        ComposedPlanner(plan, load_library(other_lib), task.state_grid)
+
+
+def test_missing_network_is_a_clear_error(planned: dict[str, Path], tmp_path: Path) -> None:
+    task = load_task(TOY)
+    lib = load_library(planned["lib"])
+    keep = [i for i, (q, p) in enumerate(lib.entries) if (q, p) != (0, 0)]
+    save_library(tmp_path / "partial", task.state_grid, task.controller_grid,
+                 [lib.entries[i] for i in keep], [lib.network(i) for i in keep], task.sha256)
+    partial = load_library(tmp_path / "partial")
+    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+    forged = type(plan)(**{**plan.__dict__, "library_sha256": partial.sha256})
+    runtime = ComposedPlanner(forged, partial, task.state_grid)
+    with pytest.raises(PlanError, match="does not contain"):
+        runtime.network(0, 0)
+
+
+def test_abstract_simulation_matches_values(tmp_path: Path) -> None:
+    task = load_task(ROOT / "specs" / "integrator_n2.toml")
+    mdp, dfa = build_mdp(task), task_dfa(task)
+    labels = task.labelling.cell_letter
+    result = dp_plan(mdp, dfa, labels, task.horizon)
+    keygen(tmp_path / "k")
+    payload = build_payload(dfa, labels, task.horizon, result,
+                            {"spec_sha256": task.sha256, "library_sha256": "0" * 64,
+                             "certificate_sha256": "0" * 64}, {}, {})
+    write_plan(tmp_path / "p.plan", payload, load_signer(tmp_path / "k"))
+    plan = verify_plan(read_envelope(tmp_path / "p.plan"), load_public_key(tmp_path / "k.pub"))
+    q0 = int(task.x0[0])
+    want = plan.values[q0, plan.delta[plan.initial, plan.labels[q0]]]
+    wins = simulate_abstract(mdp, plan, q0, 2000, seed=1)
+    low, high = clopper_pearson(wins, 2000, 0.999)
+    assert low <= want <= high, (wins, want)
+
+
+def test_closed_loop_simulation_and_plot(planned: dict[str, Path], tmp_path: Path) -> None:
+    task = load_task(TOY)
+    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+    runtime = ComposedPlanner(plan, load_library(planned["lib"]), task.state_grid)
+    sim = simulate(task, plan, runtime, 200, seed=0)
+    assert sim.trajectories.shape == (200, 4, 2) and 0 < sim.success.mean() <= 1
+    assert np.all(np.isin(sim.start_cells, task.x0))
+    out = tmp_path / "runs.png"
+    assert main(["simulate", str(planned["plan"]), "--library", str(planned["lib"]), "--spec",
+                 str(TOY), "--public-key", str(planned["pub"]), "--episodes", "50",
+                 "--plot", str(out), "--value-plot", str(tmp_path / "v.png")]) == 0
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
