@@ -53,15 +53,21 @@ def random_mdps(draw: st.DrawFn):  # type: ignore[no-untyped-def]
     return t
 
 
+def _explicit(t: np.ndarray, formula):  # type: ignore[no-untyped-def]
+    """A FiniteMDP from a dense [N, M, N] kernel, and the formula's DFA over {}, {a}, {b}."""
+    n, m, _ = t.shape
+    dfa = compile_dfa(formula, [frozenset(), frozenset({"a"}), frozenset({"b"})])
+    mdp = FiniteMDP(sp.csr_array(t.reshape(n * m, n)), 1 - t.reshape(n * m, n).sum(1),
+                    np.zeros(n * m), np.ones(n * m, dtype=bool), n, m)
+    return mdp, dfa
+
+
 @given(random_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 5), st.data())
 @settings(max_examples=80, deadline=None)
 def test_dp_equals_naive(t: np.ndarray, formula, horizon: int, data) -> None:  # type: ignore[no-untyped-def]
     n, m, _ = t.shape
-    letters = [frozenset(), frozenset({"a"}), frozenset({"b"})]
     labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
-    dfa = compile_dfa(formula, letters)
-    mdp = FiniteMDP(sp.csr_array(t.reshape(n * m, n)), 1 - t.reshape(n * m, n).sum(1),
-                    np.zeros(n * m), np.ones(n * m, dtype=bool), n, m)
+    mdp, dfa = _explicit(t, formula)
     ours = dp_plan(mdp, dfa, labels, horizon, keep_history=True)
     _policy, value = naive_dp(t, dfa, labels, horizon)
     assert np.allclose(ours.values, value, atol=1e-12, rtol=0)
@@ -123,12 +129,9 @@ def test_dp_equals_storm(t: np.ndarray, formula, horizon: int, data) -> None:  #
 
     from nsverify.planning.storm import explicit_product, storm_values
 
-    n, m, _ = t.shape
-    letters = [frozenset(), frozenset({"a"}), frozenset({"b"})]
+    n, _m, _ = t.shape
     labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
-    dfa = compile_dfa(formula, letters)
-    mdp = FiniteMDP(sp.csr_array(t.reshape(n * m, n)), 1 - t.reshape(n * m, n).sum(1),
-                    np.zeros(n * m), np.ones(n * m, dtype=bool), n, m)
+    mdp, dfa = _explicit(t, formula)
     ours = dp_plan(mdp, dfa, labels, horizon)
     with tempfile.TemporaryDirectory() as tmp:
         model = explicit_product(mdp, dfa, labels, f"{tmp}/product.drn")
