@@ -111,12 +111,14 @@ def _add_bound(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.add_argument("spec", metavar="SPEC")
     p.add_argument("--library", required=True, metavar="LIB")
     p.add_argument("--certificate", required=True, metavar="CERT")
-    p.add_argument("--plan", metavar="PLAN")
+    p.add_argument("--plan", metavar="PLAN", help="read V̂_0 from this signed plan")
+    p.add_argument("--public-key", metavar="PUB", help="verifies --plan")
     p.add_argument("--target-epsilon", type=_positive_float, metavar="E")
     p.add_argument("--json", action="store_true")
     p.add_argument("--workers", type=int, default=1, metavar="N")
     p.set_defaults(run=lambda a: _lazy("bound", "run_bound")(
-        a.spec, a.library, a.certificate, a.plan, a.target_epsilon, a.json, a.workers))
+        a.spec, a.library, a.certificate, a.plan, a.target_epsilon, a.json, a.workers,
+        a.public_key))
 
 
 def _add_planning(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:

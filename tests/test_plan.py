@@ -170,3 +170,77 @@ def test_closed_loop_simulation_and_plot(planned: dict[str, Path], tmp_path: Pat
                  str(TOY), "--public-key", str(planned["pub"]), "--episodes", "50",
                  "--plot", str(out), "--value-plot", str(tmp_path / "v.png")]) == 0
     assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_theorem1_bound_holds_empirically(tmp_path: Path) -> None:
+    """A smooth 1-D task where the Theorem 1 bound is not vacuous: the true closed-loop
+    satisfaction, estimated by Monte Carlo from every initial cell, lies within
+    V̂_0 ± bound (up to the Clopper-Pearson interval)."""
+    from fractions import Fraction
+
+    from nsverify.bounds import theorem_constants
+    from nsverify.nn import ReluNetwork
+
+    spec = tmp_path / "smooth.toml"
+    spec.write_text("""
+name = "smooth"
+[state_space]
+lower = [0.0]
+upper = [1.0]
+cells = [100]
+[controller_space]
+lower = [[-0.01, 0.0]]
+upper = [[0.01, 0.02]]
+cells = [[1, 2]]
+[dynamics]
+model = "integrator"
+params = { B = [[1.0]] }
+noise_std = [1.0]
+[propositions]
+goal = [ { lower = [0.5], upper = [1.0] } ]
+[task]
+formula = "F[0,1] goal"
+horizon = 1
+initial = [ { lower = [0.3], upper = [0.5] } ]
+probability = 0.1
+""")
+    task = load_task(spec)
+    pairs = [(q, p) for q in range(100) for p in range(2)]
+    nets = []
+    for _, p in pairs:  # constant controllers at the partition centres: K' = 0, L_i = 0
+        lo, hi = task.controller_grid.bounds(p)
+        centre = (lo + hi)[0, 0, 1] / 2
+        nets.append(ReluNetwork.from_layers([([[1.0]], [0.0]), ([[0.0]], [centre])]))
+    save_library(tmp_path / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
+    assert main(["check-library", str(tmp_path / "lib"), "--spec", str(spec)]) == 0
+    keygen(tmp_path / "k")
+    assert main(["plan", str(spec), "--library", str(tmp_path / "lib"), "--certificate",
+                 str(tmp_path / "lib" / "certificate.json"), "--key", str(tmp_path / "k"),
+                 "-o", str(tmp_path / "p.plan")]) == 0
+    plan = verify_plan(read_envelope(tmp_path / "p.plan"), load_public_key(tmp_path / "k.pub"))
+    constants = theorem_constants(task, {q: Fraction(0) for q in range(100)}, 3)
+    assert constants is not None and constants.bound_theorem1 < 0.2, "bound must be informative"
+    bound = float(constants.bound_theorem1)
+    runtime = ComposedPlanner(plan, load_library(tmp_path / "lib"), task.state_grid)
+    sim = simulate(task, plan, runtime, 4000, seed=3)
+    rng_cells = sim.start_cells
+    for q0 in task.x0[::5]:
+        runs = rng_cells == q0
+        wins, total = int(sim.success[runs].sum()), int(runs.sum())
+        low, high = clopper_pearson(wins, total, 0.999)
+        v = plan.values[q0, plan.delta[plan.initial, plan.labels[q0]]]
+        assert low - bound <= v <= high + bound, (q0, wins, total, v, bound)
+
+
+def test_bound_reads_values_from_a_verified_plan(planned: dict[str, Path],
+                                                 capsys: pytest.CaptureFixture[str]) -> None:
+    argv = ["bound", str(TOY), "--library", str(planned["lib"]), "--certificate",
+            str(planned["cert"]), "--plan", str(planned["plan"]), "--json"]
+    assert main(argv) == 2  # no key to verify the plan with
+    assert "--public-key" in capsys.readouterr().err
+    assert main([*argv, "--public-key", str(planned["pub"])]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+    assert doc["initial"][0]["value"] == plan.values[0, plan.delta[plan.initial,
+                                                                   plan.labels[0]]]
+    assert main([*argv, "--public-key", str(planned["other"])]) == 2

@@ -91,11 +91,28 @@ def _initial_table(doc: dict[str, Any]) -> Table:
     return table
 
 
+def _plan_initial(task: Task, plan_path: str, public_key: str | None, spec: str,
+                  library: str, certificate: str, bound: Fraction) -> list[dict[str, Any]]:
+    """V̂_0 per initial cell read from a verified plan (all hashes must match)."""
+    from nsverify.artifacts import load_public_key
+    from nsverify.planning.plan import read_envelope, verify_plan
+
+    if public_key is None:
+        raise UsageError("--plan needs --public-key to verify the plan's signature")
+    plan = verify_plan(read_envelope(plan_path), load_public_key(public_key), spec, library,
+                       certificate)
+    starts = plan.delta[plan.initial, plan.labels[task.x0]]
+    out = []
+    for q, v in zip(task.x0.tolist(), plan.values[task.x0, starts].tolist(), strict=True):
+        low = float(Fraction(v) - bound)
+        out.append({"q": int(q), "value": float(v), "lower_bound": low,
+                    "margin": low - task.probability})
+    return out
+
+
 def run_bound(spec: str, library: str, certificate: str, plan: str | None,
-              target: float | None, as_json: bool, workers: int = 1) -> int:
-    if plan is not None:
-        raise UsageError("--plan needs signed plans, which this version cannot read yet",
-                         hint="omit --plan: the command runs the DP itself.")
+              target: float | None, as_json: bool, workers: int = 1,
+              public_key: str | None = None) -> int:
     if target is not None and not target > 0:
         raise UsageError(f"--target-epsilon must be positive, got {target}")
     task = load_task(spec)
@@ -116,8 +133,10 @@ def run_bound(spec: str, library: str, certificate: str, plan: str | None,
     for entry in report.entries:
         if entry.verified:
             pairs.setdefault(entry.q, []).append(entry.P)
-    doc = bound_document(task, constants, _initial(task, constants.bound_theorem1, pairs),
-                         checked)
+    initial = _plan_initial(task, plan, public_key, spec, library, certificate,
+                            constants.bound_theorem1) if plan else \
+        _initial(task, constants.bound_theorem1, pairs)
+    doc = bound_document(task, constants, initial, checked)
     if target is not None:
         doc["refinement"] = refinement_factor(constants, target)
     if as_json:
