@@ -88,3 +88,37 @@ def test_check_library_bad_input(argv: list[str], fragment: str,
     assert main(argv) == 2
     err = capsys.readouterr().err
     assert fragment in err and "Traceback" not in err
+
+
+def test_check_library_resumes_from_its_checkpoint(tmp_path: Path) -> None:
+    task = load_task(ROOT / "specs" / "dubins.toml")
+    pairs = [(q, p) for q in (3, 90) for p in (7, 200, 51)]
+    pairs, nets = random_library(task.state_grid, task.controller_grid, (6,), pairs, seed=8)
+    save_library(tmp_path / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
+    spec = str(ROOT / "specs" / "dubins.toml")
+    full = ["check-library", str(tmp_path / "lib"), "--spec", spec, "--project"]
+    assert main([*full, "-o", str(tmp_path / "a")]) == 0
+    # an interrupted run: the process dies after three finished entries
+    import subprocess
+    import sys
+
+    code = ("import sys; from nsverify.commands import library as L\n"
+            "orig = L._append\n"
+            "count = [0]\n"
+            "def stop(h, i, r):\n"
+            "    orig(h, i, r); count[0] += 1\n"
+            "    if count[0] == 3: raise SystemExit(9)\n"
+            "L._append = stop\n"
+            "from nsverify.cli import main\n"
+            f"sys.exit(main({[*full, '-o', str(tmp_path / 'c')]!r}))\n")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=False)
+    assert proc.returncode == 9
+    partial = tmp_path / "c" / "certificate.json.partial"
+    assert len(partial.read_text().splitlines()) == 4
+    assert main([*full, "-o", str(tmp_path / "c")]) == 0
+    assert not partial.exists()
+    first = json.loads((tmp_path / "a" / "certificate.json").read_text())
+    resumed = json.loads((tmp_path / "c" / "certificate.json").read_text())
+    assert first["entries"] == resumed["entries"]
+    assert first["library_sha256"] == resumed["library_sha256"]

@@ -1,13 +1,21 @@
-"""``nsverify check-library``: certify (and optionally repair) every network of a library."""
+"""``nsverify check-library``: certify (and optionally repair) every network of a library.
+
+Each finished entry is appended to ``CERT.partial`` (JSON lines, headed by the library
+and spec hashes and the options); a run interrupted for any reason resumes from it
+when started again with the same inputs, and the file is removed once the certificate
+is written.
+"""
 
 from __future__ import annotations
 
+import json
 import time
 from collections import Counter
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
@@ -41,21 +49,72 @@ def _jobs(task: Task, library: Library, do_project: bool) -> list[tuple[Any, ...
     return jobs
 
 
-def _run(jobs: list[tuple[Any, ...]], workers: int, console: Console) -> list[EntryResult]:
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=True) as bar:
-        job = bar.add_task("networks", total=len(jobs))
-        results = []
+CHECKPOINT_FORMAT = "nsverify-check-library-checkpoint/1"
+
+
+def _checkpoint_header(library: Library, task: Task, do_project: bool) -> dict[str, Any]:
+    return {"format": CHECKPOINT_FORMAT, "library_sha256": library.sha256,
+            "spec_sha256": task.sha256, "project": do_project}
+
+
+def _resume(path: Path, header: dict[str, Any], console: Console) -> dict[int, EntryResult]:
+    """Finished entries of an interrupted run with the same inputs (else start afresh)."""
+    if not path.exists():
+        return {}
+    lines = path.read_text("utf-8").splitlines()
+    try:
+        if not lines or json.loads(lines[0]) != header:
+            console.print(f"ignoring {path}: it belongs to other inputs")
+            return {}
+        done = {}
+        for line in lines[1:]:
+            row = json.loads(line)
+            w, b = row["new_weight"], row["new_bias"]
+            done[int(row["index"])] = EntryResult(
+                row["record"], None if w is None else np.array(w, dtype=np.float64),
+                None if b is None else np.array(b, dtype=np.float64), int(row["regions"]))
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        console.print(f"ignoring the unreadable tail of {path}")
+        return done if "done" in locals() else {}
+    console.print(f"resuming: {len(done)} entries already done ({path})")
+    return done
+
+
+def _append(handle: Any, index: int, result: EntryResult) -> None:
+    row = {"index": index, "record": result.record, "regions": result.regions,
+           "new_weight": None if result.new_weight is None else result.new_weight.tolist(),
+           "new_bias": None if result.new_bias is None else result.new_bias.tolist()}
+    handle.write(json.dumps(row) + "\n")
+    handle.flush()
+
+
+def _run(jobs: list[tuple[Any, ...]], workers: int, console: Console, checkpoint: Path,
+         header: dict[str, Any]) -> list[EntryResult]:
+    """Run all jobs, appending each result to ``checkpoint`` so an interrupted run resumes."""
+    done = _resume(checkpoint, header, console)
+    todo = [i for i in range(len(jobs)) if i not in done]
+    with open(checkpoint, "w" if not done else "a", encoding="utf-8") as handle, Progress(
+            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
+            TimeElapsedColumn(), console=console, transient=True) as bar:
+        if not done:
+            handle.write(json.dumps(header) + "\n")
+        job = bar.add_task("networks", total=len(jobs), completed=len(done))
         if workers <= 1:
-            for args in jobs:
-                results.append(_job(args))
+            outcomes: Any = (_job(jobs[i]) for i in todo)
+            pool = None
+        else:
+            pool = ProcessPoolExecutor(max_workers=workers)
+            outcomes = pool.map(_job, [jobs[i] for i in todo],
+                                chunksize=max(1, len(todo) // (8 * workers)))
+        try:
+            for i, result in zip(todo, outcomes, strict=True):
+                done[i] = result
+                _append(handle, i, result)
                 bar.advance(job)
-            return results
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            for result in pool.map(_job, jobs, chunksize=max(1, len(jobs) // (8 * workers))):
-                results.append(result)
-                bar.advance(job)
-        return results
+        finally:
+            if pool is not None:
+                pool.shutdown(cancel_futures=True)
+    return [done[i] for i in range(len(jobs))]
 
 
 def _repaired(library: Library, results: list[EntryResult], task: Task, folder: str) -> Library:
@@ -108,11 +167,16 @@ def run_check_library(library_path: str, spec_path: str, do_project: bool, outpu
     task = load_task(spec_path)
     library = load_library(library_path, task.state_grid, task.controller_grid)
     start = time.perf_counter()
-    results = _run(_jobs(task, library, do_project), workers, console)
-    final = _repaired(library, results, task, output) if do_project and output else library
     cert = certificate or str(Path(output or library_path) / "certificate.json")
+    if output:
+        Path(output).mkdir(parents=True, exist_ok=True)
+    checkpoint = Path(f"{cert}.partial")
+    results = _run(_jobs(task, library, do_project), workers, console, checkpoint,
+                   _checkpoint_header(library, task, do_project))
+    final = _repaired(library, results, task, output) if do_project and output else library
     options = {"project": do_project, "workers": workers}
     write_certificate(cert, [r.record for r in results], final.sha256, task.sha256, options)
+    checkpoint.unlink(missing_ok=True)
     seconds = time.perf_counter() - start
     console.print(_summary(results, seconds, cert))
     if any(r.record["status"] not in CERTIFIED for r in results):
