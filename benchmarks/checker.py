@@ -2,7 +2,8 @@
 
 Builds the library and certificate of benchmarks/regions.py (random 3-6-1 networks on
 Dubins cells, projected), then runs ``nsverify check-certificate --workers 2`` and
-reports wall time and the per-entry split into exact recomputation and z3.
+reports wall time and the per-entry split into exact recomputation (including the
+split-tree proofs) and z3, once with the proofs alone and once with z3 as a cross-check.
 
 Run:  python benchmarks/checker.py
 """
@@ -42,19 +43,26 @@ def main() -> int:
         subprocess.run([sys.executable, "-m", "nsverify", "check-library", str(folder / "lib"),
                         "--spec", str(SPEC), "--project", "-o", str(folder / "fixed"),
                         "--workers", "2"], check=True, capture_output=True)
-        start = time.perf_counter()
-        report = check_certificate(folder / "fixed" / "certificate.json", folder / "fixed",
-                                   SPEC, workers=2)
-        wall = time.perf_counter() - start
-    count = len(report.entries)
-    table = Table(title="check-certificate on the Study-2 certificate (2 workers)")
-    for col in ("entries", "verified", "wall s", "target s", "exact ms/entry", "z3 ms/entry"):
-        table.add_column(col, justify="right")
-    table.add_row(str(count), str(sum(e.verified for e in report.entries)), f"{wall:.2f}", "30",
-                  f"{sum(e.seconds_exact for e in report.entries) / count * 1e3:.2f}",
-                  f"{sum(e.seconds_z3 for e in report.entries) / count * 1e3:.2f}")
+        size = (folder / "fixed" / "certificate.json").stat().st_size
+        table = Table(title=f"check-certificate on the Study-2 certificate (2 workers, "
+                            f"{size / 2**20:.1f} MiB)")
+        for col in ("coverage by", "entries", "verified", "wall s", "target s",
+                    "exact ms/entry", "z3 ms/entry"):
+            table.add_column(col, justify="right")
+        ok = True
+        for label, use_z3 in (("split-tree proofs", False), ("proofs + z3 cross-check", True)):
+            start = time.perf_counter()
+            report = check_certificate(folder / "fixed" / "certificate.json", folder / "fixed",
+                                       SPEC, workers=2, use_z3=use_z3)
+            wall = time.perf_counter() - start
+            count = len(report.entries)
+            ok &= report.verified
+            table.add_row(label, str(count), str(sum(e.verified for e in report.entries)),
+                          f"{wall:.2f}", "30",
+                          f"{sum(e.seconds_exact for e in report.entries) / count * 1e3:.2f}",
+                          f"{sum(e.seconds_z3 for e in report.entries) / count * 1e3:.2f}")
     Console(width=160).print(table)
-    return 0 if report.verified else 1
+    return 0 if ok else 1
 
 
 if __name__ == "__main__":

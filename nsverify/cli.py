@@ -92,8 +92,10 @@ def _add_check_certificate(sub: argparse._SubParsersAction[argparse.ArgumentPars
     p.add_argument("--library", required=True, metavar="LIB")
     p.add_argument("--spec", required=True, metavar="SPEC")
     p.add_argument("--workers", type=int, default=1, metavar="N")
+    p.add_argument("--z3", action="store_true",
+                   help="also prove coverage with z3 where a split-tree proof is given")
     p.set_defaults(run=lambda a: _lazy("checker", "run_check_certificate")(
-        a.certificate, a.library, a.spec, a.workers))
+        a.certificate, a.library, a.spec, a.workers, a.z3))
 
 
 def _positive_float(text: str) -> float:

@@ -45,7 +45,63 @@ def _flip_bit(doc: Doc) -> None:
 
 
 def _drop_region(doc: Doc) -> None:
+    """Without a proof, so that z3 has to find the uncovered part of q."""
+    entry = _first_multi(doc)
+    entry["regions"].pop()
+    entry.pop("proof", None)
+
+
+def _drop_region_keep_proof(doc: Doc) -> None:
     _first_multi(doc)["regions"].pop()
+
+
+def _fix_nodes(node: Any) -> list[Any]:
+    out, stack = [], [node]
+    while stack:
+        n = stack.pop()
+        if "fix" in n:
+            out.append(n)
+            stack.append(n["then"])
+        elif "split" in n:
+            stack.extend(n["split"])
+    return out
+
+
+def _first_fix(doc: Doc) -> Any:
+    for entry in doc["entries"]:
+        fixes = [f for f in _fix_nodes(entry.get("proof", {"leaf": ""})) if f["farkas"]]
+        if fixes:
+            return fixes[0]
+    raise AssertionError("no Farkas certificate to mutate")
+
+
+def _perturb_farkas(doc: Doc) -> None:
+    item = _first_fix(doc)["farkas"][0]
+    item[1] = _rational(_parse(item[1]) * (1 + Fraction(1, 10**9)))
+
+
+def _negative_farkas(doc: Doc) -> None:
+    item = _first_fix(doc)["farkas"][0]
+    item[1] = _rational(-_parse(item[1]))
+
+
+def _bad_constraint_id(doc: Doc) -> None:
+    _first_fix(doc)["farkas"][0][0] = 999
+
+
+def _split_as_fix(doc: Doc) -> None:
+    """Claim a neuron is constant where the tree split it (with no multipliers)."""
+    for entry in doc["entries"]:
+        stack = [entry.get("proof", {"leaf": ""})]
+        while stack:
+            node = stack.pop()
+            if "split" in node:
+                child = node.pop("split")[0]
+                node.update(fix="1", farkas=[], then=child)
+                return
+            if "fix" in node:
+                stack.append(node["then"])
+    raise AssertionError("no split to mutate")
 
 
 def _witness_on_boundary(doc: Doc, task: Any) -> None:
@@ -113,6 +169,11 @@ def _spec_hash(doc: Doc) -> None:
 CERT_MUTANTS: dict[str, tuple[Callable[..., None], str]] = {
     "flipped_pattern_bit": (_flip_bit, "pre-activation"),
     "dropped_region": (_drop_region, "do not cover q"),
+    "dropped_region_proof_kept": (_drop_region_keep_proof, "is not a claimed region"),
+    "perturbed_farkas_multiplier": (_perturb_farkas, "does not prove its sign"),
+    "negative_farkas_multiplier": (_negative_farkas, "negative Farkas multiplier"),
+    "farkas_unknown_constraint": (_bad_constraint_id, "constraint id 999"),
+    "split_claimed_as_fix": (_split_as_fix, "does not prove its sign"),
     "witness_on_cell_boundary": (_witness_on_boundary, "not strictly inside q"),
     "witness_in_another_region": (_witness_elsewhere, "pre-activation"),
     "perturbed_K": (_perturb_K, "the certificate claims"),

@@ -40,14 +40,16 @@ def test_valid_certificate_checks(certified: tuple[Path, Path]) -> None:
     report = check_certificate(cert, lib, DUBINS)
     assert report.verified, report.failures()
     assert len(report.entries) == 6 and all(e.seconds_z3 > 0 for e in report.entries)
-    assert all("coverage of q proved" in e.reason for e in report.entries)
+    assert all("split-tree proof" in e.reason for e in report.entries)
+    cross = check_certificate(cert, lib, DUBINS, use_z3=True)  # z3 agrees with the proofs
+    assert cross.verified and all("and by z3" in e.reason for e in cross.entries)
 
 
 def test_every_mutant_is_rejected_with_its_reason(certified: tuple[Path, Path],
                                                   tmp_path: Path) -> None:
     cert, lib = certified
     corpus = build_corpus(cert, lib, DUBINS, tmp_path)
-    assert len(corpus) >= 16
+    assert len(corpus) >= 21
     for name, mutant, library, expected in corpus:
         report = check_certificate(mutant, library, DUBINS)
         assert not report.verified, f"mutant {name} was accepted"

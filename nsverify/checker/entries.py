@@ -9,8 +9,9 @@ An entry of a network NN_(q,P) is verified when all of these hold exactly:
    open;
 4. K recomputed from the pattern equals the claimed K;
 5. K lies in the closed box P;
-6. the closures of the claimed regions cover q (z3, linear real arithmetic: "x in q and
-   x outside every closure" is UNSAT);
+6. the closures of the claimed regions cover q: by the entry's split-tree proof,
+   checked in rational arithmetic (:mod:`nsverify.checker.proof`), or else by z3 in
+   linear real arithmetic ("x in q and x outside every closure" is UNSAT);
 7. lipschitz² · I - K'K'ᵀ is positive semidefinite for every region.
 
 On a closure the network *is* the region's affine map (a ReLU at 0 gives 0 either way),
@@ -185,8 +186,12 @@ def _check_regions(entry: dict[str, Any], layers: list[tuple[np.ndarray, np.ndar
 
 
 def check_entry(entry: dict[str, Any], layers: list[tuple[np.ndarray, np.ndarray]],
-                q: Box, p: Box, m: int, n: int) -> EntryVerdict:
-    """Verify one entry against its network's stored weights; never raises for a bad claim."""
+                q: Box, p: Box, m: int, n: int, use_z3: bool = False) -> EntryVerdict:
+    """Verify one entry against its network's stored weights; never raises for a bad claim.
+
+    Coverage is proved by the entry's split-tree proof when it has one (no solver), else
+    by z3; ``use_z3`` runs z3 as well, as a cross-check.
+    """
     qi, pi = entry.get("q"), entry.get("P")
     qn, pn = (qi if isinstance(qi, int) else -1), (pi if isinstance(pi, int) else -1)
     status = entry.get("status")
@@ -198,11 +203,18 @@ def check_entry(entry: dict[str, Any], layers: list[tuple[np.ndarray, np.ndarray
     try:
         pms = _check_regions(entry, layers, q, p, m, n)
         _check_lipschitz(entry.get("lipschitz"), [pm.K for _, pm in pms], n)
+        if "proof" in entry:
+            from nsverify.checker.proof import check_proof
+
+            check_proof(entry["proof"], layers, q, n, {pattern for pattern, _ in pms})
+            how = "the split-tree proof (exact Farkas certificates)"
         middle = time.perf_counter()
-        _check_coverage(pms, q, n)
+        if "proof" not in entry or use_z3:
+            _check_coverage(pms, q, n)
+            how = "z3" if "proof" not in entry else f"{how} and by z3"
     except Rejected as exc:
         return EntryVerdict(qn, pn, False, str(exc), time.perf_counter() - start)
     end = time.perf_counter()
     return EntryVerdict(qn, pn, True, f"{len(pms)} regions: witnesses, patterns, K in P and "
-                                      "Lipschitz checked exactly; coverage of q proved by z3",
+                                      f"Lipschitz checked exactly; coverage of q proved by {how}",
                         middle - start, end - middle)

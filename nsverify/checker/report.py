@@ -82,11 +82,11 @@ def _fraction_box(lo: list[float], hi: list[float]) -> Box:
 
 
 def _job(args: tuple[Any, ...]) -> EntryVerdict:
-    entry, layers, q, p, m, n = args
-    return check_entry(entry, layers, q, p, m, n)
+    entry, layers, q, p, m, n, use_z3 = args
+    return check_entry(entry, layers, q, p, m, n, use_z3)
 
 
-def _entry_jobs(doc: dict[str, Any], lib: LibraryData) -> list[tuple[Any, ...]]:
+def _entry_jobs(doc: dict[str, Any], lib: LibraryData, use_z3: bool) -> list[tuple[Any, ...]]:
     index = {(int(e["q"]), int(e["P"])): i for i, e in enumerate(lib.manifest["entries"])}
     jobs = []
     for entry in doc["entries"]:
@@ -97,19 +97,20 @@ def _entry_jobs(doc: dict[str, Any], lib: LibraryData) -> list[tuple[Any, ...]]:
         layers = [(np.asarray(w), np.asarray(b)) for w, b in lib.layers(index[key])]
         qbox = _fraction_box(*lib.state_grid.box(q))
         pbox = _fraction_box(*lib.controller_grid.box(p))
-        jobs.append((entry, layers, qbox, pbox, lib.m, lib.n))
+        jobs.append((entry, layers, qbox, pbox, lib.m, lib.n, use_z3))
     return jobs
 
 
 def check_certificate(certificate: str | Path, library: str | Path, spec: str | Path,
-                      workers: int = 1) -> Report:
+                      workers: int = 1, use_z3: bool = False) -> Report:
     """Re-verify every claim of ``certificate`` exactly.  Raises ``InputProblem`` only for
-    inputs that cannot be read; every failed claim is reported, not raised."""
+    inputs that cannot be read; every failed claim is reported, not raised.  ``use_z3``
+    also runs z3 on entries that carry a split-tree proof (a cross-check)."""
     start = time.perf_counter()
     doc, cert_sha = read_certificate(Path(certificate))
     lib, sp = read_library(Path(library)), read_spec(Path(spec))
     checks = (*_global_checks(doc, lib, sp), _coverage_check(doc, lib))
-    jobs = _entry_jobs(doc, lib)
+    jobs = _entry_jobs(doc, lib, use_z3)
     if workers > 1 and len(jobs) > 1:
         with ProcessPoolExecutor(max_workers=workers) as pool:
             verdicts = list(pool.map(_job, jobs, chunksize=max(1, len(jobs) // (8 * workers))))

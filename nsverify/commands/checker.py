@@ -12,12 +12,13 @@ from nsverify.errors import CertificateError, UsageError
 __all__ = ["report_table", "run_check_certificate", "verified_report"]
 
 
-def verified_report(certificate: str, library: str, spec: str, workers: int) -> Report:
+def verified_report(certificate: str, library: str, spec: str, workers: int,
+                    use_z3: bool = False) -> Report:
     """Run the checker; unreadable input becomes a CertificateError (exit status 2)."""
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     try:
-        return check_certificate(certificate, library, spec, workers)
+        return check_certificate(certificate, library, spec, workers, use_z3)
     except InputProblem as exc:
         raise CertificateError(str(exc)) from None
 
@@ -31,7 +32,7 @@ def report_table(report: Report) -> Table:
     good = sum(e.verified for e in report.entries)
     table.add_row("entries verified", f"{good} / {len(report.entries)}")
     count = max(len(report.entries), 1)
-    table.add_row("time per entry: exact / z3 (ms)",
+    table.add_row("time per entry: exact incl. proofs / z3 (ms)",
                   f"{sum(e.seconds_exact for e in report.entries) / count * 1e3:.2f} / "
                   f"{sum(e.seconds_z3 for e in report.entries) / count * 1e3:.2f}")
     table.add_row("wall time (s)", f"{report.seconds:.2f}")
@@ -39,9 +40,10 @@ def report_table(report: Report) -> Table:
     return table
 
 
-def run_check_certificate(certificate: str, library: str, spec: str, workers: int) -> int:
+def run_check_certificate(certificate: str, library: str, spec: str, workers: int,
+                          use_z3: bool = False) -> int:
     console = Console()
-    report = verified_report(certificate, library, spec, workers)
+    report = verified_report(certificate, library, spec, workers, use_z3)
     console.print(report_table(report))
     if report.verified:
         console.print("[green]VERIFIED[/green]: every claim of the certificate holds exactly.")

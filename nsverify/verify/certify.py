@@ -30,6 +30,7 @@ from nsverify.artifacts import canonical_json, write_atomic
 from nsverify.nn.network import ReluNetwork
 from nsverify.verify.exact import Matrix, exact_K
 from nsverify.verify.projection import MARGINS, LPStatus, project
+from nsverify.verify.proof import build_proof
 from nsverify.verify.regions import Region, enumerate_regions
 
 __all__ = ["CERTIFICATE_FORMAT", "EntryResult", "certificate_bytes", "certify_entry",
@@ -114,8 +115,21 @@ def _entry(q: int, p: int, status: str, records: list[dict[str, Any]], ks: Seque
 
 def certify_entry(net: ReluNetwork, q: int, p: int, q_lower: np.ndarray, q_upper: np.ndarray,
                   p_lower: np.ndarray, p_upper: np.ndarray, do_project: bool) -> EntryResult:
-    """Enumerate, check exactly, and (optionally) project one library entry."""
-    regions = enumerate_regions(net, q_lower, q_upper)
+    """Enumerate, check exactly, and (optionally) project one library entry; certified
+    entries carry a split-tree completeness proof when one can be built."""
+    tree: dict[str, Any] = {}
+    regions = enumerate_regions(net, q_lower, q_upper, tree)
+    result = _certify(net, q, p, regions, q_lower, q_upper, p_lower, p_upper, do_project)
+    if result.record["status"] in ("certified", "projected-and-certified"):
+        proof = build_proof(net, tree, q_lower, q_upper)
+        if proof is not None:
+            result.record["proof"] = proof
+    return result
+
+
+def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lower: np.ndarray,
+             q_upper: np.ndarray, p_lower: np.ndarray, p_upper: np.ndarray,
+             do_project: bool) -> EntryResult:
     lo, hi = _exact(p_lower), _exact(p_upper)
     if do_project and _clearly_outside([r.K for r in regions], p_lower, p_upper):
         gaps = [float(np.max(np.maximum(p_lower - r.K, r.K - p_upper))) for r in regions]

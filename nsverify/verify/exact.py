@@ -64,3 +64,33 @@ def exact_K(net: ReluNetwork, pattern: str) -> Matrix:
         c = [v if on[r] else 0 for r, v in enumerate(zc)]
         scale = new
     raise AssertionError("unreachable")
+
+
+def exact_preactivations(net: ReluNetwork, pattern: str) -> list[tuple[list[Fraction],
+                                                                        Fraction]]:
+    """Every hidden neuron's pre-activation ``a·x + c`` on ``pattern`` (exact).
+
+    A neuron's pre-activation depends only on the bits of earlier layers, so a pattern
+    padded with arbitrary bits after some layer gives the right maps up to that layer.
+    """
+    n = net.inputs
+    a = [[int(i == j) for j in range(n)] for i in range(n)]
+    c = [0] * n
+    scale, bit = 0, 0
+    out: list[tuple[list[Fraction], Fraction]] = []
+    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
+        wz, s = dyadic(w)
+        (bz,), t = dyadic(b[None, :])
+        new = max(scale + s, t)
+        za = [[v << (new - scale - s) for v in row] for row in _matmul(wz, a)]
+        zc = [(sum(x * y for x, y in zip(row, c, strict=True)) << (new - scale - s))
+              + (bv << (new - t)) for row, bv in zip(wz, bz, strict=True)]
+        den = 1 << new
+        out += [([Fraction(v, den) for v in row], Fraction(cv, den))
+                for row, cv in zip(za, zc, strict=True)]
+        on = [pattern[bit + r] == "1" for r in range(len(wz))]
+        bit += len(wz)
+        a = [row if on[r] else [0] * n for r, row in enumerate(za)]
+        c = [v if on[r] else 0 for r, v in enumerate(zc)]
+        scale = new
+    return out

@@ -27,12 +27,13 @@ for the exact checker, which proves (or refutes) that the regions cover q.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
 from nsverify.nn.network import ReluNetwork
 
-__all__ = ["Region", "enumerate_regions", "pattern_at"]
+__all__ = ["DecisionTree", "Region", "enumerate_regions", "pattern_at"]
 
 RELATIVE_TOLERANCE = 1e-13
 
@@ -62,6 +63,17 @@ class _Piece:
     neuron: int
     A: np.ndarray  # input map of the current layer: h_{l-1}(x) = A x + c
     c: np.ndarray
+    node: dict[str, Any] | None = None  # where this piece's decisions are recorded
+
+
+@dataclass(frozen=True, eq=False)
+class DecisionTree:
+    """How the enumeration decided every neuron: ``{"fix": bit, "vertices", "tight",
+    "values", "then": node}``, ``{"split": [node_if_1, node_if_0]}`` or ``{"leaf": pattern}``.
+    The data of each fix (float vertices and their tight constraints) is what an exact
+    Farkas certificate is built from (:mod:`nsverify.verify.proof`)."""
+
+    root: dict[str, Any]
 
 
 def _box_vertices(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, list[frozenset[int]]]:
@@ -117,38 +129,59 @@ def _finish(piece: _Piece, net: ReluNetwork) -> Region:
                   tuple(piece.tight))
 
 
+def _child(piece: _Piece, verts: np.ndarray, tight: list[frozenset[int]], bit: str,
+           node: dict[str, Any] | None) -> _Piece:
+    return _Piece(verts, tight, piece.bits + bit, piece.layer, piece.neuron + 1, piece.A,
+                  piece.c, node)
+
+
 def _step(piece: _Piece, net: ReluNetwork, scale: float, offset: int) -> list[_Piece]:
     """Decide or split on the next neuron of a piece; a finished piece moves to a new layer."""
     if piece.neuron == net.weights[piece.layer].shape[0]:
         a, c = _next_layer(piece, net)
-        return [_Piece(piece.verts, piece.tight, piece.bits, piece.layer + 1, 0, a, c)]
+        return [_Piece(piece.verts, piece.tight, piece.bits, piece.layer + 1, 0, a, c,
+                       piece.node)]
     w, b = net.weights[piece.layer], net.biases[piece.layer]
     row = w[piece.neuron] @ piece.A
     const = float(w[piece.neuron] @ piece.c + b[piece.neuron])
     values = piece.verts @ row + const
     tol = RELATIVE_TOLERANCE * (float(np.abs(row).sum()) * scale + abs(const))
     cid = offset + len(piece.bits)
-    nxt = piece.neuron + 1
+    node = piece.node
     if not np.any(values > tol) or not np.any(values < -tol):
         bit = "1" if np.any(values > tol) else "0"
-        return [_Piece(piece.verts, piece.tight, piece.bits + bit, piece.layer, nxt, piece.A,
-                       piece.c)]
+        then = None
+        if node is not None:
+            then = {}
+            node.update(fix=bit, vertices=piece.verts, tight=piece.tight, values=values,
+                        then=then)
+        return [_child(piece, piece.verts, piece.tight, bit, then)]
     (pv, pt), (nv, nt) = _split(piece, values, tol, cid)
-    return [_Piece(pv, pt, piece.bits + "1", piece.layer, nxt, piece.A, piece.c),
-            _Piece(nv, nt, piece.bits + "0", piece.layer, nxt, piece.A, piece.c)]
+    kids: list[dict[str, Any] | None] = [None, None]
+    if node is not None:
+        kids = [{}, {}]
+        node["split"] = kids
+    return [_child(piece, pv, pt, "1", kids[0]), _child(piece, nv, nt, "0", kids[1])]
 
 
-def enumerate_regions(net: ReluNetwork, lower: np.ndarray, upper: np.ndarray) -> list[Region]:
-    """All linear regions of ``net`` on the box ``[lower, upper]``."""
+def enumerate_regions(net: ReluNetwork, lower: np.ndarray, upper: np.ndarray,
+                      tree: dict[str, Any] | None = None) -> list[Region]:
+    """All linear regions of ``net`` on the box ``[lower, upper]``.
+
+    With ``tree`` (an empty dict), the decisions are recorded into it (see
+    :class:`DecisionTree`), for building a split-tree completeness proof.
+    """
     lower, upper = np.asarray(lower, dtype=np.float64), np.asarray(upper, dtype=np.float64)
     n = len(lower)
     verts, tight = _box_vertices(lower, upper)
     scale = float(np.abs(np.vstack([lower, upper])).max()) + 1.0
-    stack = [_Piece(verts, tight, "", 0, 0, np.eye(n), np.zeros(n))]
+    stack = [_Piece(verts, tight, "", 0, 0, np.eye(n), np.zeros(n), tree)]
     done: list[Region] = []
     while stack:
         piece = stack.pop()
         if piece.layer == len(net.weights) - 1:
+            if piece.node is not None:
+                piece.node["leaf"] = piece.bits
             done.append(_finish(piece, net))
             continue
         stack.extend(_step(piece, net, scale, 2 * n))
