@@ -14,6 +14,7 @@ faster.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from fractions import Fraction
 
 import numpy as np
@@ -38,32 +39,35 @@ def _matmul(w: list[list[int]], a: list[list[int]]) -> list[list[int]]:
     return [[sum(x * y for x, y in zip(row, col, strict=True)) for col in cols] for row in w]
 
 
-def exact_K(net: ReluNetwork, pattern: str) -> Matrix:
-    """``[K' | b']`` of ``net`` on the region with ``pattern``, exactly."""
+def _layer_maps(net: ReluNetwork, pattern: str) -> Iterator[tuple[list[list[int]], list[int], int]]:
+    """For each layer, its pre-activation map ``(za x + zc) / 2**scale`` in integers, with
+    the ReLUs of earlier layers set by ``pattern``."""
     n = net.inputs
     a = [[int(i == j) for j in range(n)] for i in range(n)]
     c = [0] * n
-    scale = 0  # the affine map is (a, c) / 2**scale
-    bit = 0
-    last = len(net.weights) - 1
-    for layer, (w, b) in enumerate(zip(net.weights, net.biases, strict=True)):
+    scale, bit = 0, 0
+    for w, b in zip(net.weights, net.biases, strict=True):
         wz, s = dyadic(w)
         (bz,), t = dyadic(b[None, :])
-        za = _matmul(wz, a)
-        zc = [sum(x * y for x, y in zip(row, c, strict=True)) for row in wz]
         new = max(scale + s, t)
-        za = [[v << (new - scale - s) for v in row] for row in za]
-        zc = [(v << (new - scale - s)) + (bv << (new - t)) for v, bv in zip(zc, bz, strict=True)]
-        if layer == last:
-            den = 1 << new
-            return [[Fraction(v, den) for v in row] + [Fraction(cv, den)]
-                    for row, cv in zip(za, zc, strict=True)]
-        on = [pattern[bit + r] == "1" for r in range(len(wz))]
+        za = [[v << (new - scale - s) for v in row] for row in _matmul(wz, a)]
+        zc = [(sum(x * y for x, y in zip(row, c, strict=True)) << (new - scale - s))
+              + (bv << (new - t)) for row, bv in zip(wz, bz, strict=True)]
+        yield za, zc, new
+        if bit + len(wz) <= len(pattern):
+            on = [pattern[bit + r] == "1" for r in range(len(wz))]
+            a = [row if on[r] else [0] * n for r, row in enumerate(za)]
+            c = [v if on[r] else 0 for r, v in enumerate(zc)]
         bit += len(wz)
-        a = [row if on[r] else [0] * n for r, row in enumerate(za)]
-        c = [v if on[r] else 0 for r, v in enumerate(zc)]
         scale = new
-    raise AssertionError("unreachable")
+
+
+def exact_K(net: ReluNetwork, pattern: str) -> Matrix:
+    """``[K' | b']`` of ``net`` on the region with ``pattern``, exactly."""
+    *_, (za, zc, scale) = _layer_maps(net, pattern)
+    den = 1 << scale
+    return [[Fraction(v, den) for v in row] + [Fraction(cv, den)]
+            for row, cv in zip(za, zc, strict=True)]
 
 
 def exact_preactivations(net: ReluNetwork, pattern: str) -> list[tuple[list[Fraction],
@@ -73,24 +77,9 @@ def exact_preactivations(net: ReluNetwork, pattern: str) -> list[tuple[list[Frac
     A neuron's pre-activation depends only on the bits of earlier layers, so a pattern
     padded with arbitrary bits after some layer gives the right maps up to that layer.
     """
-    n = net.inputs
-    a = [[int(i == j) for j in range(n)] for i in range(n)]
-    c = [0] * n
-    scale, bit = 0, 0
     out: list[tuple[list[Fraction], Fraction]] = []
-    for w, b in zip(net.weights[:-1], net.biases[:-1], strict=True):
-        wz, s = dyadic(w)
-        (bz,), t = dyadic(b[None, :])
-        new = max(scale + s, t)
-        za = [[v << (new - scale - s) for v in row] for row in _matmul(wz, a)]
-        zc = [(sum(x * y for x, y in zip(row, c, strict=True)) << (new - scale - s))
-              + (bv << (new - t)) for row, bv in zip(wz, bz, strict=True)]
-        den = 1 << new
+    for za, zc, scale in list(_layer_maps(net, pattern))[:-1]:
+        den = 1 << scale
         out += [([Fraction(v, den) for v in row], Fraction(cv, den))
                 for row, cv in zip(za, zc, strict=True)]
-        on = [pattern[bit + r] == "1" for r in range(len(wz))]
-        bit += len(wz)
-        a = [row if on[r] else [0] * n for r, row in enumerate(za)]
-        c = [v if on[r] else 0 for r, v in enumerate(zc)]
-        scale = new
     return out
