@@ -96,19 +96,36 @@ def _axis(mu: np.ndarray, sigma: float, lower: float, upper: float, cells: int,
 def _compact(cols: np.ndarray, mass: np.ndarray, in_x: np.ndarray, truncation: float) -> tuple[
         np.ndarray, np.ndarray, np.ndarray]:
     """Keep only window slots that can survive the threshold (a child never exceeds its
-    slot's mass), padded to a common width with zero-mass slots.
+    slot's mass), packed left and padded to a common width with zero-mass slots.
 
     Returns the compact columns and masses and, per row, the in-X mass that no child can
     keep: slots below the threshold plus the in-X mass outside the window.
     """
     big = (mass >= truncation) & (mass > 0) & (cols >= 0)
-    width = max(1, int(big.sum(axis=1).max(initial=0)))
-    order = np.argsort(~big, axis=1, kind="stable")[:, :width]
-    c = np.take_along_axis(cols, order, axis=1)
-    m = np.take_along_axis(np.where(big, mass, 0.0), order, axis=1)
+    rank = np.cumsum(big, axis=1) - 1
+    width = max(1, int(rank[:, -1].max(initial=-1)) + 1)
+    rows, slots = np.nonzero(big)
+    c = np.full((len(cols), width), -1, dtype=cols.dtype)
+    m = np.zeros((len(cols), width))
+    c[rows, rank[rows, slots]] = cols[rows, slots]
+    m[rows, rank[rows, slots]] = mass[rows, slots]
     small = np.where(big, 0.0, mass).sum(axis=1)
     gap = np.maximum(in_x - mass.sum(axis=1), 0.0)
     return c, m, small + gap
+
+
+def _compact_axis(mu: np.ndarray, sigma: float, lower: float, upper: float, cells: int,
+                  periodic: bool, h: int, truncation: float) -> tuple[
+        np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_axis` then :func:`_compact`, once per distinct mean (Dubins x/y means do
+    not depend on the partition, so a chunk has few distinct values there).  Returns the
+    compact columns and masses, the unreachable mass, and the in-X mass S."""
+    values, inverse = np.unique(mu, return_inverse=True)
+    if 2 * len(values) > len(mu):
+        values, inverse = mu, np.arange(len(mu))
+    cols, mass, in_x = _axis(values, sigma, lower, upper, cells, periodic, h)
+    cols_c, mass_c, unreachable = _compact(cols, mass, in_x, truncation)
+    return cols_c[inverse], mass_c[inverse], unreachable[inverse], in_x[inverse]
 
 
 def gaussian_rows(means: np.ndarray, sigma: np.ndarray, lower: np.ndarray, upper: np.ndarray,
@@ -116,15 +133,14 @@ def gaussian_rows(means: np.ndarray, sigma: np.ndarray, lower: np.ndarray, upper
                   truncation: float) -> RowBlock:
     """The stored entries and the lost mass of the rows with the given means [R, n]."""
     n_rows, n = means.shape
-    axes = [_axis(means[:, d], float(sigma[d]), float(lower[d]), float(upper[d]), cells[d],
-                  periodic[d], halves[d]) for d in range(n)]
+    axes = [_compact_axis(means[:, d], float(sigma[d]), float(lower[d]), float(upper[d]),
+                          cells[d], periodic[d], halves[d], truncation) for d in range(n)]
     rest = np.ones((n + 1, n_rows))  # rest[d] = Π_{d' >= d} S_d'
     for d in range(n - 1, -1, -1):
-        rest[d] = rest[d + 1] * axes[d][2]
+        rest[d] = rest[d + 1] * axes[d][3]
     truncated = np.zeros(n_rows)
     row, col, mass = np.arange(n_rows), np.zeros(n_rows, dtype=np.int64), np.ones(n_rows)
-    for d, (cols_d, mass_d, in_x_d) in enumerate(axes):
-        cols_c, mass_c, unreachable = _compact(cols_d, mass_d, in_x_d, truncation)
+    for d, (cols_c, mass_c, unreachable, _) in enumerate(axes):
         parents = np.bincount(row, weights=mass, minlength=n_rows)
         row_before = row
         row, col, mass, dropped = _expand(row, col, mass, cols_c, mass_c, cells[d], truncation)
