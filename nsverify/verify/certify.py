@@ -122,9 +122,25 @@ def certify_entry(net: ReluNetwork, q: int, p: int, q_lower: np.ndarray, q_upper
     result = _certify(net, q, p, regions, q_lower, q_upper, p_lower, p_upper, do_project)
     if result.record["status"] in ("certified", "projected-and-certified"):
         proof = build_proof(net, tree, q_lower, q_upper)
-        if proof is not None:
+        if proof is not None and _proof_checks(net, proof, q_lower, q_upper, regions):
             result.record["proof"] = proof
     return result
+
+
+def _proof_checks(net: ReluNetwork, proof: dict[str, Any], q_lower: np.ndarray,
+                  q_upper: np.ndarray, regions: Sequence[Region]) -> bool:
+    """Run the checker's own proof verifier on a fresh proof, so that a proof the checker
+    would refuse is never shipped (the entry then falls back to z3, never to rejection)."""
+    from nsverify.checker.entries import Box, Rejected
+    from nsverify.checker.proof import check_proof
+
+    box = Box([Fraction(float(v)) for v in q_lower], [Fraction(float(v)) for v in q_upper])
+    layers = list(zip(net.weights, net.biases, strict=True))
+    try:
+        check_proof(proof, layers, box, net.inputs, {r.pattern for r in regions})
+    except Rejected:
+        return False
+    return True
 
 
 def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lower: np.ndarray,
