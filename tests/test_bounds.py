@@ -107,14 +107,11 @@ def test_bound_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     import json
 
     from nsverify.cli import main
-    from nsverify.nn import random_library, save_library
+    from tests.libraries import project_library, random_saved_library
 
     spec = ROOT / "specs" / "toy_t1.toml"
-    task = load_task(spec)
-    pairs, nets = random_library(task.state_grid, task.controller_grid, (3,), seed=2)
-    save_library(tmp_path / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
-    assert main(["check-library", str(tmp_path / "lib"), "--spec", str(spec), "--project",
-                 "-o", str(tmp_path / "fixed")]) == 0
+    random_saved_library(tmp_path / "lib", spec, (3,), 2)
+    assert project_library(tmp_path / "lib", spec, tmp_path / "fixed") == 0
     capsys.readouterr()
     assert main(["bound", str(spec), "--library", str(tmp_path / "fixed"), "--certificate",
                  str(tmp_path / "fixed" / "certificate.json"), "--json"]) == 0

@@ -14,8 +14,9 @@ from hypothesis import strategies as st
 
 from nsverify.checker import check_certificate
 from nsverify.cli import main
-from nsverify.nn import ReluNetwork, random_library, save_library
+from nsverify.nn import ReluNetwork, save_library
 from nsverify.spec import load_task
+from tests.libraries import project_library, random_saved_library
 from tests.mutants import build_corpus
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -26,12 +27,9 @@ DUBINS = ROOT / "specs" / "dubins.toml"
 def certified(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     """A projected, certified 6-network Dubins library and its certificate."""
     folder = tmp_path_factory.mktemp("certified")
-    task = load_task(DUBINS)
     pairs = [(0, 5), (11, 17), (55, 100), (400, 0), (401, 239), (799, 120)]
-    pairs, nets = random_library(task.state_grid, task.controller_grid, (6,), pairs, seed=11)
-    save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
-    assert main(["check-library", str(folder / "lib"), "--spec", str(DUBINS), "--project",
-                 "-o", str(folder / "fixed")]) == 0
+    random_saved_library(folder / "lib", DUBINS, (6,), 11, pairs)
+    assert project_library(folder / "lib", DUBINS, folder / "fixed") == 0
     return folder / "fixed" / "certificate.json", folder / "fixed"
 
 
@@ -115,18 +113,13 @@ probability = 0.5
 def test_checker_accepts_what_check_library_produced(seed: int, hidden: tuple[int, ...]) -> None:
     import tempfile
 
-    task = load_task(DUBINS)
     rng = np.random.default_rng(seed)
     pairs = [(int(rng.integers(800)), int(rng.integers(240))) for _ in range(3)]
     pairs = sorted(set(pairs))
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
-        pairs, nets = random_library(task.state_grid, task.controller_grid, hidden, pairs,
-                                     seed=seed)
-        save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets,
-                     task.sha256)
-        code = main(["check-library", str(folder / "lib"), "--spec", str(DUBINS), "--project",
-                     "-o", str(folder / "fixed")])
+        random_saved_library(folder / "lib", DUBINS, hidden, seed, pairs)
+        code = project_library(folder / "lib", DUBINS, folder / "fixed")
         report = check_certificate(folder / "fixed" / "certificate.json", folder / "fixed",
                                    DUBINS)
         doc = json.loads((folder / "fixed" / "certificate.json").read_text())

@@ -20,6 +20,7 @@ from nsverify.planning.plan import build_payload, read_envelope, verify_plan, wr
 from nsverify.planning.runtime import ComposedPlanner
 from nsverify.planning.simulate import clopper_pearson, simulate, simulate_abstract
 from nsverify.spec import load_task
+from tests.libraries import project_library, random_saved_library
 
 ROOT = Path(__file__).resolve().parents[1]
 TOY = ROOT / "specs" / "toy_t1.toml"
@@ -28,11 +29,8 @@ TOY = ROOT / "specs" / "toy_t1.toml"
 @pytest.fixture(scope="module")
 def planned(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     folder = tmp_path_factory.mktemp("plan")
-    task = load_task(TOY)
-    pairs, nets = random_library(task.state_grid, task.controller_grid, (3,), seed=4)
-    save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets, task.sha256)
-    assert main(["check-library", str(folder / "lib"), "--spec", str(TOY), "--project",
-                 "-o", str(folder / "fixed")]) == 0
+    random_saved_library(folder / "lib", TOY, (3,), 4)
+    assert project_library(folder / "lib", TOY, folder / "fixed") == 0
     keygen(folder / "key")
     other = folder / "other"
     keygen(other)
