@@ -1,7 +1,14 @@
 """The finite MDP abstraction Σ̂ of a task (Gaussian kernel integrated over cells)."""
 
 from nsverify.abstraction.kernel import KernelOptions, interval_mass
-from nsverify.abstraction.mdp import MDP_FORMAT, FiniteMDP, build_mdp, load_mdp, save_mdp
+from nsverify.abstraction.mdp import (
+    MDP_FORMAT,
+    FiniteMDP,
+    build_mdp,
+    load_mdp,
+    mean_function,
+    save_mdp,
+)
 
 __all__ = ["MDP_FORMAT", "FiniteMDP", "KernelOptions", "build_mdp", "interval_mass", "load_mdp",
-           "save_mdp"]
+           "mean_function", "save_mdp"]

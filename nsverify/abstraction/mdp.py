@@ -25,7 +25,7 @@ from nsverify.errors import InputError
 from nsverify.geometry import kappa
 from nsverify.spec.model import Task
 
-__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "save_mdp"]
+__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "mean_function", "save_mdp"]
 
 MDP_FORMAT = "nsverify-mdp/1"
 Progress = Callable[[int], None]
@@ -64,7 +64,8 @@ def _requested_rows(n_cells: int, n_parts: int,
     return np.unique(np.asarray(rows, dtype=np.int64))
 
 
-def _mean_function(task: Task) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+def mean_function(task: Task) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
+    """The kernel mean ``(x, u) -> f(x, u) + μ_g(x, u)`` of a task's dynamics."""
     model = build_model(task.dynamics, task.n, task.m)
     gp = fit_gp(task.dynamics.gp, model) if task.dynamics.gp is not None else None
 
@@ -82,7 +83,7 @@ def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
     options = options if options is not None else KernelOptions()
     grid, ctrl = task.state_grid, task.controller_grid
     n_cells, n_parts = grid.n_cells, ctrl.n_partitions
-    mean = _mean_function(task)
+    mean = mean_function(task)
     centers, params = grid.all_centers(), ctrl.all_centers()
     sigma = np.asarray(task.dynamics.noise_std)
     lower, upper = np.asarray(grid.lower), np.asarray(grid.upper)

@@ -29,6 +29,8 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from fractions import Fraction
 
+import numpy as np
+
 from nsverify.dynamics import build_model, fit_gp
 from nsverify.geometry import Box
 from nsverify.spec import Task
@@ -82,26 +84,19 @@ class Constants:
         return self.H * self.delta_nn
 
 
-def _edges_exact(lower: float, upper: float, cells: int) -> list[Fraction]:
-    step = (upper - lower) / cells
-    return [Fraction(lower + i * step) for i in range(cells)] + [Fraction(upper)]
+def _largest_width(edges: tuple[np.ndarray, ...]) -> list[Fraction]:
+    """The widest cell of each axis, exactly, from a grid's own float edges."""
+    return [max(Fraction(float(b)) - Fraction(float(a)) for a, b in itertools.pairwise(e))
+            for e in edges]
 
 
 def _eta_q(task: Task) -> Fraction:
-    g = task.state_grid
-    widths = [max(b - a for a, b in itertools.pairwise(e))
-              for e in (_edges_exact(lo, hi, c) for lo, hi, c in zip(g.lower, g.upper, g.cells,
-                                                                      strict=True))]
-    return sqrt_upper(sum((w / 2) ** 2 for w in widths))
+    return sqrt_upper(sum(((w / 2) ** 2 for w in _largest_width(task.state_grid.edges)),
+                          Fraction(0)))
 
 
 def _eta_p(task: Task) -> Fraction:
-    c = task.controller_grid
-    lows = [v for row in c.lower for v in row]
-    highs = [v for row in c.upper for v in row]
-    return max(max(b - a for a, b in itertools.pairwise(e))
-               for e in (_edges_exact(lo, hi, k) for lo, hi, k in zip(lows, highs, c.flat_cells,
-                                                                      strict=True)))
+    return max(_largest_width(task.controller_grid.edges))
 
 
 def _sup_square(lo: float, hi: float) -> Fraction:

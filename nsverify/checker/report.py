@@ -48,6 +48,14 @@ class Report:
     def verified(self) -> bool:
         return all(c.ok for c in self.checks) and all(e.verified for e in self.entries)
 
+    def verified_pairs(self) -> dict[int, list[int]]:
+        """Cell -> the partitions whose networks verified."""
+        pairs: dict[int, list[int]] = {}
+        for entry in self.entries:
+            if entry.verified:
+                pairs.setdefault(entry.q, []).append(entry.P)
+        return pairs
+
     def failures(self) -> list[str]:
         out = [f"{c.name}: {c.reason}" for c in self.checks if not c.ok]
         return out + [f"entry (q={e.q}, P={e.P}): {e.reason}" for e in self.entries

@@ -8,6 +8,7 @@ from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from rich.console import Console
 from rich.table import Table
 
@@ -18,6 +19,7 @@ from nsverify.checker.inputs import read_spec
 from nsverify.commands.checker import verified_report
 from nsverify.errors import UsageError
 from nsverify.planning import dp_plan, initial_values, task_dfa
+from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 
 __all__ = ["bound_document", "run_bound"]
@@ -39,6 +41,11 @@ def _initial(task: Task, bound: Fraction, pairs: dict[int, list[int]]) -> list[d
     dfa = task_dfa(task)
     labels = task.labelling.cell_letter
     values = initial_values(dp_plan(mdp, dfa, labels, task.horizon), dfa, labels, task.x0)
+    return _initial_rows(task, values, bound)
+
+
+def _initial_rows(task: Task, values: np.ndarray, bound: Fraction) -> list[dict[str, Any]]:
+    """Per initial cell: V̂_0, the guaranteed lower bound V̂_0 - bound, and its margin to p."""
     out = []
     for q, v in zip(task.x0.tolist(), values.tolist(), strict=True):
         low = float(Fraction(v) - bound)
@@ -64,9 +71,7 @@ def bound_document(task: Task, c: Constants, initial: list[dict[str, Any]] | Non
 
 
 def _table(doc: dict[str, Any], target: float | None) -> Table:
-    table = Table(title="Theorem 1 / 2 guarantee (constants at the worst cell, upper bounds)")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
+    table = quantity_table("Theorem 1 / 2 guarantee (constants at the worst cell, upper bounds)")
     for key in (*KEYS, "H", "Z"):
         table.add_row(key, f"{doc[key]:.6g}")
     table.add_row("Theorem 1: H·Z·Δ^NN", f"{doc['bound_theorem1']:.6g}")
@@ -101,13 +106,7 @@ def _plan_initial(task: Task, plan_path: str, public_key: str | None, spec: str,
         raise UsageError("--plan needs --public-key to verify the plan's signature")
     plan = verify_plan(read_envelope(plan_path), load_public_key(public_key), spec, library,
                        certificate)
-    starts = plan.delta[plan.initial, plan.labels[task.x0]]
-    out = []
-    for q, v in zip(task.x0.tolist(), plan.values[task.x0, starts].tolist(), strict=True):
-        low = float(Fraction(v) - bound)
-        out.append({"q": int(q), "value": float(v), "lower_bound": low,
-                    "margin": low - task.probability})
-    return out
+    return _initial_rows(task, plan.start_values(task.x0), bound)
 
 
 def run_bound(spec: str, library: str, certificate: str, plan: str | None,
@@ -129,10 +128,7 @@ def run_bound(spec: str, library: str, certificate: str, plan: str | None,
                       "lipschitz()), so the bound cannot be certified")
         return 1
     checked = recompute_bound(read_spec(Path(spec)), report.lipschitz)
-    pairs: dict[int, list[int]] = {}
-    for entry in report.entries:
-        if entry.verified:
-            pairs.setdefault(entry.q, []).append(entry.P)
+    pairs = report.verified_pairs()
     initial = _plan_initial(task, plan, public_key, spec, library, certificate,
                             constants.bound_theorem1) if plan else \
         _initial(task, constants.bound_theorem1, pairs)

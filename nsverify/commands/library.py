@@ -22,6 +22,7 @@ from rich.table import Table
 
 from nsverify.errors import UsageError
 from nsverify.nn import Library, load_library, save_library
+from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 from nsverify.verify.certify import EntryResult, certify_entry, write_certificate
 
@@ -133,9 +134,7 @@ def _summary(results: list[EntryResult], seconds: float, cert: str) -> Table:
     objectives = [r.record["projection_objective"] for r in results
                   if r.record["projection_objective"] is not None]
     regions = sum(r.regions for r in results)
-    table = Table(title="check-library")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
+    table = quantity_table("check-library")
     for status in ("certified", "projected-and-certified", "violates", "infeasible", "error"):
         table.add_row(status, str(counts.get(status, 0)))
     table.add_row("regions enumerated", f"{regions:,}")

@@ -21,6 +21,7 @@ from nsverify.planning import dp_plan, initial_values, task_dfa
 from nsverify.planning.plan import Plan, build_payload, read_envelope, verify_plan, write_plan
 from nsverify.planning.runtime import ComposedPlanner
 from nsverify.planning.simulate import clopper_pearson, simulate
+from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 
 __all__ = ["run_keygen", "run_plan", "run_simulate", "run_verify_plan"]
@@ -50,10 +51,7 @@ def _verified_pairs(certificate: str, library: str, spec: str, workers: int,
         for line in report.failures()[:10]:
             console.print(f"rejected: {line}", markup=False, highlight=False)
         return None
-    pairs: dict[int, list[int]] = {}
-    for entry in report.entries:
-        pairs.setdefault(entry.q, []).append(entry.P)
-    return pairs, report
+    return report.verified_pairs(), report
 
 
 def _bound_summary(task: Task, report: Any, z: int) -> dict[str, Any]:
@@ -80,7 +78,7 @@ def run_plan(spec: str, library: str, certificate: str, key: str, output: str,
     console = Console()
     timings: list[tuple[str, float]] = []
     task = load_task(spec)
-    load_library(library, task.state_grid, task.controller_grid)
+    lib = load_library(library, task.state_grid, task.controller_grid)
     signer = load_signer(key)
     verified = _stage(console, timings, "check certificate (exact)",
                       lambda: _verified_pairs(certificate, library, spec, workers, console))
@@ -89,7 +87,7 @@ def run_plan(spec: str, library: str, certificate: str, key: str, output: str,
         return 1
     pairs, report = verified
     dfa, labels, result = _plan_inputs(task, pairs, console, timings)
-    hashes = {"spec_sha256": task.sha256, "library_sha256": load_library(library).sha256,
+    hashes = {"spec_sha256": task.sha256, "library_sha256": lib.sha256,
               "certificate_sha256": sha256_hex(Path(certificate).read_bytes())}
     bound = _bound_summary(task, report, dfa.n_states)
     payload = build_payload(dfa, labels, task.horizon, result, hashes, bound,
@@ -169,12 +167,10 @@ def run_simulate(plan_path: str, library: str, spec: str, public_key: str, episo
     sim = simulate(task, plan, runtime, episodes, seed)
     wins = int(sim.success.sum())
     low, high = clopper_pearson(wins, episodes)
-    starts = plan.delta[plan.initial, plan.labels[task.x0]]
-    planned = plan.values[task.x0, starts]
+    planned = plan.start_values(task.x0)
     bound = plan.bound.get("bound_theorem1") if plan.bound.get("certified") else None
-    table = Table(title=f"closed-loop simulation of {task.name} ({episodes} runs, seed {seed})")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
+    table = quantity_table(
+        f"closed-loop simulation of {task.name} ({episodes} runs, seed {seed})")
     table.add_row("empirical satisfaction", f"{wins / episodes:.4f}")
     table.add_row("Clopper-Pearson 95%", f"[{low:.4f}, {high:.4f}]")
     table.add_row("min V̂_0 over initial cells", f"{planned.min():.4f}")
@@ -190,7 +186,6 @@ def run_simulate(plan_path: str, library: str, spec: str, public_key: str, episo
     if value_plot:
         from nsverify.report.plots import plot_values
 
-        all_starts = plan.delta[plan.initial, plan.labels]
-        plot_values(task, plan.values[np.arange(len(plan.labels)), all_starts], value_plot)
+        plot_values(task, plan.start_values(np.arange(len(plan.labels))), value_plot)
         console.print(f"values plotted to {value_plot}")
     return 0

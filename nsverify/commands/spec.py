@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedCo
 from rich.table import Table
 
 from nsverify.abstraction import FiniteMDP, KernelOptions, build_mdp, save_mdp
+from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 
 __all__ = ["run_abstract", "run_spec_check", "spec_summary"]
@@ -56,9 +57,7 @@ def run_spec_check(path: str) -> int:
 def _mdp_summary(task: Task, mdp: FiniteMDP, seconds: float, output: str | None) -> Table:
     rows = mdp.available
     lost = mdp.lost[rows]
-    table = Table(title=f"symbolic model of {task.name}")
-    table.add_column("quantity")
-    table.add_column("value", justify="right")
+    table = quantity_table(f"symbolic model of {task.name}")
     table.add_row("rows (cells x partitions)", f"{mdp.n_cells} x {mdp.n_partitions} = {len(rows)}")
     table.add_row("stored nonzeros", f"{mdp.nnz:,}")
     table.add_row("nonzeros per row", f"{mdp.nnz / max(int(rows.sum()), 1):.2f}")

@@ -53,6 +53,14 @@ class Plan:
     values: np.ndarray  # [N, Z]
     bound: dict[str, Any]
 
+    def start_states(self, cells: np.ndarray) -> np.ndarray:
+        """The DFA states ``δ(s0, L̂(q0))`` of runs that start in ``cells``."""
+        return self.delta[self.initial, self.labels[cells]]  # type: ignore[no-any-return]
+
+    def start_values(self, cells: np.ndarray) -> np.ndarray:
+        """The planned probabilities ``V̂_0(q0, δ(s0, L̂(q0)))`` of ``cells``."""
+        return self.values[cells, self.start_states(cells)]  # type: ignore[no-any-return]
+
 
 def build_payload(dfa: DFA, labels: np.ndarray, horizon: int, result: DPResult,
                   hashes: dict[str, str], bound: dict[str, Any],

@@ -39,8 +39,7 @@ class ComposedPlanner:
 
     def start(self, x: np.ndarray) -> np.ndarray:
         """Initial DFA states δ(s0, L̂(abs(x0)))."""
-        q = self.grid.abs(x)
-        return self.plan.delta[self.plan.initial, self.plan.labels[q]]  # type: ignore[no-any-return]
+        return self.plan.start_states(self.grid.abs(x))
 
     def network(self, q: int, p: int) -> ReluNetwork:
         i = self._index.get((q, p))

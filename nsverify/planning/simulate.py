@@ -13,8 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nsverify.abstraction import FiniteMDP
-from nsverify.abstraction.mdp import _mean_function
+from nsverify.abstraction import FiniteMDP, mean_function
 from nsverify.logic import compile_dfa
 from nsverify.planning.plan import Plan
 from nsverify.planning.runtime import ComposedPlanner
@@ -53,7 +52,7 @@ def simulate(task: Task, plan: Plan, runtime: ComposedPlanner, episodes: int,
              seed: int) -> Simulation:
     rng = np.random.default_rng(seed)
     grid, n = task.state_grid, task.n
-    mean = _mean_function(task)
+    mean = mean_function(task)
     sigma = np.asarray(task.dynamics.noise_std)
     truth = compile_dfa(task.formula)
     t_delta = np.asarray(truth.delta, dtype=np.int64)
@@ -92,7 +91,7 @@ def simulate_abstract(mdp: FiniteMDP, plan: Plan, q0: int, episodes: int, seed: 
     wins = 0
     for _ in range(episodes):
         q = q0
-        s = int(plan.delta[plan.initial, plan.labels[q]])
+        s = int(plan.start_states(np.array([q]))[0])
         for k in range(plan.horizon + 1):
             if s in plan.accepting:
                 wins += 1

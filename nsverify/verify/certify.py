@@ -97,9 +97,11 @@ class EntryResult:
     regions: int = 0
 
 
-def _region_records(net: ReluNetwork, regions: Sequence[Region]) -> tuple[
-        list[dict[str, Any]], list[Matrix]]:
-    ks = [exact_K(net, r.pattern) for r in regions]
+def _region_records(net: ReluNetwork, regions: Sequence[Region],
+                    ks: list[Matrix] | None = None) -> tuple[list[dict[str, Any]], list[Matrix]]:
+    """Certificate records of the regions; ``ks`` are their exact K when already known."""
+    if ks is None:
+        ks = [exact_K(net, r.pattern) for r in regions]
     records = [{"pattern": r.pattern, "witness": [rational(float(v)) for v in r.witness],
                 "K": [[rational(v) for v in row] for row in k]} for r, k in zip(regions, ks,
                                                                                  strict=True)]
@@ -192,8 +194,11 @@ def _pinned_plan(weight: np.ndarray, regions: Sequence[Region], ks: Sequence[Mat
 
 
 def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matrix,
-              p_lower: np.ndarray, p_upper: np.ndarray) -> tuple[Any, str | None]:
-    """Margins in turn, then the closed box with more and more weights pinned to 0."""
+              p_lower: np.ndarray, p_upper: np.ndarray) -> tuple[Any, list[Matrix], str | None]:
+    """Margins in turn, then the closed box with more and more weights pinned to 0.
+
+    Returns the projection (None if none passes), the exact K of a passing one, and the
+    last failure."""
     plan: list[tuple[float, set[tuple[int, int]]]] = [(m, set()) for m in MARGINS]
     last = None
     while plan:
@@ -201,7 +206,7 @@ def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matri
         proj = project(net, regions, p_lower, p_upper, margin, sorted(zero))
         if proj.status is LPStatus.INFEASIBLE:
             if margin == 0 and not zero:
-                return proj, None
+                return proj, [], None
             continue
         if proj.status is not LPStatus.OPTIMAL or proj.weight is None or proj.bias is None:
             last = f"projection LP status {proj.status.value} (margin {margin})"
@@ -216,18 +221,18 @@ def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matri
         ks = [exact_K(fixed, r.pattern) for r in regions]
         worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
         if worst == 0:
-            return proj, None
+            return proj, ks, None
         last = (f"the projected layer (margin {margin}, {len(zero)} weights pinned to 0) "
                 f"still misses P by {float(worst):.3e} in exact arithmetic")
         if margin == 0 and not zero:
             plan = _pinned_plan(proj.weight, regions, ks, lo, hi) + plan
-    return None, last
+    return None, [], last
 
 
 def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], lo: Matrix,
                hi: Matrix, p_lower: np.ndarray, p_upper: np.ndarray, why: str) -> EntryResult:
     n = net.inputs
-    proj, failure = _attempts(net, regions, lo, hi, p_lower, p_upper)
+    proj, fixed_ks, failure = _attempts(net, regions, lo, hi, p_lower, p_upper)
     if proj is not None and proj.status is LPStatus.INFEASIBLE:
         records, ks = _region_records(net, regions)
         return EntryResult(_entry(q, p, "infeasible", records, ks, n, None,
@@ -237,7 +242,7 @@ def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], lo: 
         return EntryResult(_entry(q, p, "violates", records, ks, n, None, f"{why}; {failure}"),
                            regions=len(regions))
     fixed = net.with_output_layer(proj.weight, proj.bias)
-    records, ks = _region_records(fixed, regions)
+    records, ks = _region_records(fixed, regions, fixed_ks)
     return EntryResult(_entry(q, p, "projected-and-certified", records, ks, n, proj.objective,
                               why), proj.weight, proj.bias, len(regions))
 
