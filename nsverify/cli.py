@@ -1,8 +1,18 @@
 """The ``nsverify`` command line.
 
-``main(argv)`` returns the exit status: 0 on success, 1 when a check ran and found a
-problem, 2 for unusable input.  Only :class:`~nsverify.errors.NsverifyError` is caught,
-and it is printed as a short paragraph, never as a traceback.
+``main(argv)`` returns the exit status:
+
+* 0 -- success (for checks: everything verified);
+* 1 -- a check ran and found a problem (a certificate or plan rejected, a network not
+  certified, a bound not certified);
+* 2 -- unusable input: a bad file, option or output path (refused before any work),
+  or an input too large for the memory available; the message says what, where and
+  how to fix it (:class:`~nsverify.errors.NsverifyError` and its ``diagnostics()``);
+* 3 -- an internal error, i.e. a bug in nsverify: one short paragraph naming the
+  exception, no traceback;
+* 130 -- interrupted (Ctrl-C): one line saying what was saved.
+
+Nothing is ever printed as a traceback.
 """
 
 from __future__ import annotations
@@ -90,7 +100,9 @@ def _add_check_certificate(sub: argparse._SubParsersAction[argparse.ArgumentPars
                                    "independently of the code that produced it.")
     p.add_argument("certificate", metavar="CERT")
     p.add_argument("--library", required=True, metavar="LIB")
-    p.add_argument("--spec", required=True, metavar="SPEC")
+    p.add_argument("--spec", metavar="SPEC",
+                   help="also check that the spec uses the library's grids and that its "
+                        "labelling is sound (a certificate binds the grids, not a task)")
     p.add_argument("--workers", type=int, default=1, metavar="N")
     p.add_argument("--z3", action="store_true",
                    help="also prove coverage with z3 where a split-tree proof is given")
@@ -124,9 +136,15 @@ def _add_bound(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def _add_planning(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("keygen", help="create an Ed25519 key pair for signing plans")
-    p.add_argument("-o", "--output", required=True, metavar="KEY")
-    p.set_defaults(run=lambda a: _lazy("plan", "run_keygen")(a.output))
+    p = sub.add_parser("keygen", help="create an Ed25519 key pair for signing plans",
+                       description="Write a private key KEY (mode 0600) and its public key "
+                                   "KEY.pub; existing files are never replaced without "
+                                   "--force.")
+    p.add_argument("-o", "--output", required=True, metavar="KEY",
+                   help="the private key file; the public key goes to KEY.pub")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing KEY and KEY.pub (the old key is lost)")
+    p.set_defaults(run=lambda a: _lazy("plan", "run_keygen")(a.output, a.force))
     p = sub.add_parser("plan", help="DP over the product MDP; write a signed plan",
                        description="Check the certificate, build the MDP over the verified "
                                    "(q, P) pairs, run the DP of Alg. 3 and sign the plan.")
@@ -174,6 +192,39 @@ def _add_random_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]
         a.spec, a.output, a.hidden, a.entries, a.seed))
 
 
+def _add_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    p = sub.add_parser("train", help="formally train and certify a library (Alg. 1, 2, 4)",
+                       description="Train one local network per (q, P) pair by batched PPO "
+                                   "on the spec's [training] settings, project every output "
+                                   "layer into its partition (Alg. 1), certify every network "
+                                   "exactly, and write LIB with LIB/certificate.json.")
+    p.add_argument("spec", metavar="SPEC", help="the spec: grids, dynamics, [training]")
+    p.add_argument("-o", "--output", required=True, metavar="LIB",
+                   help="the library folder to write (refused if it exists, unless --force)")
+    p.add_argument("--tasks", nargs="+", default=[], metavar="TASK.toml",
+                   help="more training tasks on the same grids (Alg. 4); SPEC is one too")
+    p.add_argument("--pairs", metavar="all|used|FILE",
+                   help="which (q, P) to train: all, used (the pairs the tasks' plans use, "
+                        "Alg. 4) or a JSON list of [q, P] (default: used with --tasks, "
+                        "else all)")
+    p.add_argument("--episodes", type=int, metavar="N",
+                   help="PPO episodes per network (default: [training].episodes, 800)")
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes training chunks of networks in parallel (default 1)")
+    p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                   help="torch device (default cpu; runs are bit-for-bit reproducible on cpu)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue an interrupted run from LIB.checkpoint")
+    p.add_argument("--projection", choices=("lp", "qp"), default="lp",
+                   help="projection backend: lp (Prop. 2, HiGHS; default) or qp (Euclidean, "
+                        "cvxpy + Clarabel); either way the result is checked exactly")
+    p.add_argument("--force", action="store_true",
+                   help="replace an existing LIB (and discard a checkpoint unless --resume)")
+    p.set_defaults(run=lambda a: _lazy("train", "run_train")(
+        a.spec, a.output, a.tasks, a.pairs, a.episodes, a.workers, a.device, a.resume,
+        a.projection, a.force))
+
+
 def _lazy(module: str, name: str) -> Callable[..., int]:
     """A command implementation, imported only when the command runs (fast --help)."""
     import importlib
@@ -197,6 +248,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_planning(sub)
     _add_random_library(sub)
     _add_spec(sub)
+    _add_train(sub)
     return parser
 
 
@@ -230,6 +282,34 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     except BrokenPipeError:
         return 0
+    except KeyboardInterrupt as exc:  # Interrupted says what was saved
+        print(str(exc) or "interrupted", file=sys.stderr)
+        return 130
+    except MemoryError as exc:
+        print(_out_of_memory(exc), file=sys.stderr)
+        return 2
+    except Exception as exc:
+        print(_internal_error(exc), file=sys.stderr)
+        return 3
+
+
+def _out_of_memory(exc: MemoryError) -> str:
+    from nsverify.resources import available_bytes, format_bytes
+
+    detail = f" ({_short(str(exc))})" if str(exc) else ""
+    return (f"error: out of memory{detail}; {format_bytes(available_bytes())} is available "
+            "(MemAvailable)\nhint: the input is too large for this machine: use a coarser "
+            "grid, fewer partitions or entries, a shorter horizon or fewer episodes.")
+
+
+def _internal_error(exc: Exception) -> str:
+    return (f"internal error (a bug in nsverify): {type(exc).__name__}: {_short(str(exc))}\n"
+            "Please report it, with the command line that caused it.")
+
+
+def _short(text: str, limit: int = 300) -> str:
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def entry_point() -> None:

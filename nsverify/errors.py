@@ -7,7 +7,11 @@ Misuse (bad input) and mathematical outcomes are separate branches, as networkx 
   :class:`LibraryError`, :class:`CertificateError`, :class:`AlphabetError`,
   :class:`UsageError`) mean the user gave something that cannot be used.  The CLI
   prints :meth:`NsverifyError.diagnostics` and exits with status 2.
+* :class:`ResourceError` (an :class:`InputError`) means the input is too large for this
+  machine: the estimate of the memory it needs exceeds the memory available.
 * :class:`SolverError` means a numerical back end failed; it never certifies anything.
+* :class:`Interrupted` is a ``KeyboardInterrupt`` whose message says what was saved; the
+  CLI prints it as one line and exits with status 130.
 
 Every error carries a one-paragraph message that says what is wrong, where, why, and
 how to fix it.
@@ -20,9 +24,11 @@ __all__ = [
     "CertificateError",
     "FormulaError",
     "InputError",
+    "Interrupted",
     "LibraryError",
     "NsverifyError",
     "PlanError",
+    "ResourceError",
     "SolverError",
     "SpecError",
     "UsageError",
@@ -104,6 +110,14 @@ class LibraryError(InputError):
 
 class CertificateError(InputError):
     """A certificate file cannot be read or does not have the documented form."""
+
+
+class ResourceError(InputError):
+    """The input needs more memory than is available; the message gives both numbers."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """The user interrupted a run; the message says what was saved and how to resume."""
 
 
 class PlanError(NsverifyError):

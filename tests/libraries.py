@@ -23,3 +23,21 @@ def project_library(library: Path, spec: Path, fixed: Path) -> int:
     """``check-library LIB --spec SPEC --project -o FIXED``; its exit status."""
     return main(["check-library", str(library), "--spec", str(spec), "--project", "-o",
                  str(fixed)])
+
+
+def certified_toy(folder: Path, spec: Path) -> dict[str, Path]:
+    """A copy of ``spec``, a certified library for it, a key pair and a signed plan, all
+    made with the CLI in ``folder``; the paths by name."""
+    import shutil
+
+    folder.mkdir(parents=True, exist_ok=True)
+    paths = {"spec": folder / "toy.toml", "lib": folder / "lib", "key": folder / "key",
+             "pub": folder / "key.pub", "plan": folder / "toy.plan"}
+    shutil.copyfile(spec, paths["spec"])
+    random_saved_library(folder / "raw", paths["spec"], (3,), seed=4)
+    assert project_library(folder / "raw", paths["spec"], paths["lib"]) == 0
+    paths["cert"] = paths["lib"] / "certificate.json"
+    assert main(["keygen", "-o", str(paths["key"])]) == 0
+    assert main(["plan", str(paths["spec"]), "--library", str(paths["lib"]), "--certificate",
+                 str(paths["cert"]), "--key", str(paths["key"]), "-o", str(paths["plan"])]) == 0
+    return paths

@@ -162,8 +162,32 @@ def _library_hash(doc: Doc) -> None:
     doc["library_sha256"] = "0" * 64
 
 
-def _spec_hash(doc: Doc) -> None:
-    doc["spec_sha256"] = "f" * 64
+def _grids_hash(doc: Doc) -> None:
+    doc["grids_sha256"] = "f" * 64
+
+
+def _q_float(doc: Doc) -> None:
+    doc["entries"][0]["q"] = float(doc["entries"][0]["q"])
+
+
+def _q_list(doc: Doc) -> None:
+    doc["entries"][0]["q"] = [doc["entries"][0]["q"]]
+
+
+def _p_bool(doc: Doc) -> None:
+    doc["entries"][0]["P"] = True
+
+
+def _q_string(doc: Doc) -> None:
+    doc["entries"][0]["q"] = str(doc["entries"][0]["q"])
+
+
+def _unknown_key(doc: Doc) -> None:
+    doc["entries"][0]["regoins"] = []
+
+
+def _huge_rational(doc: Doc) -> None:
+    doc["entries"][0]["regions"][0]["K"][0][0] = "1" * 4400 + "/1"
 
 
 CERT_MUTANTS: dict[str, tuple[Callable[..., None], str]] = {
@@ -181,11 +205,17 @@ CERT_MUTANTS: dict[str, tuple[Callable[..., None], str]] = {
     "lipschitz_too_small": (_lipschitz_small, "lipschitz"),
     "not_certified_status": (_status, "did not certify"),
     "missing_entry": (_missing_entry, "missing entries"),
-    "duplicated_entry": (_duplicate_entry, "duplicated"),
+    "duplicated_entry": (_duplicate_entry, "a certificate has one entry per network"),
     "decimal_rational": (_decimal, "not a rational"),
     "pattern_too_long": (_short_pattern, "pattern must be"),
     "wrong_library_hash": (_library_hash, "library hash"),
-    "wrong_spec_hash": (_spec_hash, "spec hash"),
+    "wrong_grids_hash": (_grids_hash, "grids hash"),
+    "q_as_float": (_q_float, ".q: must be a JSON integer"),
+    "q_as_list": (_q_list, ".q: must be a JSON integer"),
+    "P_as_bool": (_p_bool, ".P: must be a JSON integer"),
+    "q_as_string": (_q_string, ".q: must be a JSON integer"),
+    "unknown_entry_key": (_unknown_key, "unknown key(s) ['regoins']"),
+    "rational_of_4400_digits": (_huge_rational, "more than the 4,000 digits per side"),
 }
 
 
@@ -197,7 +227,7 @@ def weight_ulp_library(library: Path, out: Path, task: Any) -> Path:
     w[0, 0] = math.nextafter(float(w[0, 0]), math.inf)
     nets[0] = nets[0].with_output_layer(w, nets[0].biases[-1])
     shutil.rmtree(out, ignore_errors=True)
-    save_library(out, task.state_grid, task.controller_grid, lib.entries, nets, task.sha256)
+    save_library(out, task.state_grid, task.controller_grid, lib.entries, nets)
     return out
 
 

@@ -112,3 +112,33 @@ def lattice_boxes(draw: st.DrawFn, n: int, steps: int = 8):
         lo.append(a / 4)
         hi.append(b / 4)
     return Box(tuple(lo), tuple(hi))
+
+
+_SPACE = st.sampled_from(["", " ", "  ", "\t", "\n", " \r\n "])
+
+
+@st.composite
+def formula_texts(draw: st.DrawFn, depth: int = 4, atoms: list[str] | None = None) -> str:
+    """Source text from the whole formula grammar, with random white space everywhere
+    (inside bounds too) and every atom used once, so no simplification can drop one."""
+    atoms = atoms if atoms is not None else [f"p{i}" for i in range(40)]
+    ws = lambda: draw(_SPACE)  # noqa: E731
+    if depth <= 0 or draw(st.integers(0, 5)) == 0:
+        return atoms.pop(0) if atoms else "true"
+
+    def bound() -> str:
+        if not draw(st.booleans()):
+            return ""
+        a = draw(st.integers(0, 3))
+        return f"[{ws()}{a}{ws()},{ws()}{a + draw(st.integers(0, 3))}{ws()}]"
+
+    sub = lambda: draw(formula_texts(depth - 1, atoms))  # noqa: E731
+    kind = draw(st.sampled_from(["!", "X", "F", "G", "&", "|", "->", "<->", "U", "R", "()"]))
+    if kind == "!":
+        return f"!{ws()}{sub()}"
+    if kind in ("X", "F", "G"):  # an operator letter may not touch a name: "Xa" is an error
+        return f"{kind}{ws()}{bound() if kind != 'X' else ''}{ws()}({sub()})"
+    if kind == "()":
+        return f"({ws()}{sub()}{ws()})"
+    op = f"{kind}{bound()}" if kind in ("U", "R") else kind
+    return f"(({sub()}){ws()}{op}{ws()}({sub()}))"

@@ -6,7 +6,10 @@ import math
 from fractions import Fraction
 from pathlib import Path
 
+import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from nsverify.bounds import SQRT_2_OVER_PI, theorem_constants
 from nsverify.checker.bounds import recompute_bound
@@ -48,11 +51,13 @@ def test_integrator_constants_by_hand() -> None:
     # by hand: cells of width 0.5 -> eta_q = 0.25; partition sides 0.5 and 1.0 -> eta_P = 1
     assert float(c.eta_q) == pytest.approx(0.25) and float(c.eta_P) == pytest.approx(1.0)
     assert float(c.L_X) == pytest.approx(math.sqrt(4 + 1)) and float(c.L_X_paper) == 2.0
-    assert float(c.L_P) == pytest.approx(0.5)
+    # L_P = sup ||[K' | b']||_F over the controller box, the bias included (the paper's)
+    l_p = math.sqrt(0.5**2 + 1.0**2)
+    assert float(c.L_P) == pytest.approx(l_p) and Fraction(5, 4) <= c.L_P ** 2
     k = math.sqrt(2 / math.pi) / 0.1
     lam, b = k * 1.0, k * 2.0  # Lip_x f = 1, Lip_u f = ||B|| = 2
     nn = lam * 0.25 + b * 0.5 * 0.25 + math.sqrt(2) * math.sqrt(5) * b * 1.0
-    star = lam * 0.25 + b * 0.5 * 0.25 + 2 * math.sqrt(2) * math.sqrt(5) * b * 1.0
+    star = lam * 0.25 + b * l_p * 0.25 + 2 * math.sqrt(2) * math.sqrt(5) * b * 1.0
     assert float(c.delta_nn) == pytest.approx(nn, rel=1e-9)
     assert c.delta_nn >= Fraction(nn) * (1 - Fraction(1, 10**12))
     assert float(c.delta_star) == pytest.approx(star, rel=1e-9)
@@ -72,6 +77,26 @@ def test_dubins_cell_constants() -> None:
     half_diag = math.sqrt(0.25**2 + 0.25**2 + (math.pi / 8) ** 2)
     assert float(c.eta_q) == pytest.approx(half_diag, rel=1e-12)
     assert Fraction(math.sqrt(2 / math.pi)) < SQRT_2_OVER_PI
+    # the paper's L_P: sup over the whole [K' | b'] box, bias column included
+    assert float(c.L_P) == pytest.approx(math.sqrt(3 * 0.1**2 + 1.5**2), rel=1e-12)
+    star = c.Lambda * c.eta_q + c.B * c.L_P * c.eta_q + \
+        2 * math.sqrt(4) * float(c.L_X) * float(c.B) * float(c.eta_P)
+    assert float(c.delta_star) == pytest.approx(float(star), rel=1e-9)
+
+
+@given(st.floats(0, 1), st.fractions(0, 2, max_denominator=10**6), st.floats(0, 1))
+def test_reported_lower_bounds_and_margins_round_down(value: float, bound: Fraction,
+                                                      p: float) -> None:
+    """A guaranteed lower bound printed as a float must not exceed the exact one."""
+    from types import SimpleNamespace
+
+    from nsverify.commands.bound import _initial_rows
+
+    task = SimpleNamespace(x0=np.array([7]), probability=p)
+    (row,) = _initial_rows(task, np.array([value]), bound)  # type: ignore[arg-type]
+    assert Fraction(row["lower_bound"]) <= Fraction(value) - bound
+    assert Fraction(row["margin"]) <= Fraction(value) - bound - Fraction(p)
+    assert Fraction(row["lower_bound"]) > Fraction(value) - bound - Fraction(1, 2**40)
 
 
 @pytest.mark.parametrize(("coarse", "fine"), [((4, 2, 2), (8, 2, 2)), ((4, 2, 2), (4, 4, 4))])
@@ -126,3 +151,51 @@ def test_bound_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert main(["bound", str(spec), "--library", str(tmp_path / "fixed"), "--certificate",
                  str(tmp_path / "fixed" / "certificate.json"), "--target-epsilon", "0.1"]) == 0
     assert "divide η_q and η_P by" in capsys.readouterr().out
+
+
+FACE_SPEC = """
+name = "face"
+[state_space]
+lower = [0.0]
+upper = [1.0]
+cells = [100]
+periodic = [true]
+[controller_space]
+lower = [[-0.01, -0.01]]
+upper = [[0.01, 0.01]]
+cells = [[1, 1]]
+[dynamics]
+model = "integrator"
+noise_std = [0.5]
+[propositions]
+o = [ { lower = [0.49], upper = [0.5] } ]
+[task]
+formula = "G[0,1] !o"
+horizon = 1
+initial = [ { lower = [0.5], upper = [0.51] } ]
+probability = 0.5
+"""
+
+
+def test_no_guarantee_for_an_initial_cell_whose_face_is_in_the_obstacle(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    """The review's repro: x0 = 0.5 is in X0 and in the closed obstacle, so Pr = 0 from it;
+    cell 50 must be labelled o and `bound` must not print a positive lower bound for it."""
+    import json
+
+    from nsverify.cli import main
+    from nsverify.nn import ReluNetwork, save_library
+
+    spec = tmp_path / "face.toml"
+    spec.write_text(FACE_SPEC)
+    task = load_task(spec)
+    assert task.x0.tolist() == [50] and "o" in task.labelling.letter(50)
+    pairs = [(q, 0) for q in range(100)]
+    nets = [ReluNetwork.from_layers([([[1.0]], [0.0]), ([[0.0]], [0.0])]) for _ in pairs]
+    save_library(tmp_path / "lib", task.state_grid, task.controller_grid, pairs, nets)
+    assert main(["check-library", str(tmp_path / "lib"), "--spec", str(spec)]) == 0
+    capsys.readouterr()
+    assert main(["bound", str(spec), "--library", str(tmp_path / "lib"), "--certificate",
+                 str(tmp_path / "lib" / "certificate.json"), "--json"]) == 0
+    (row,) = json.loads(capsys.readouterr().out)["initial"]
+    assert row["q"] == 50 and row["value"] == 0.0 and row["lower_bound"] <= 0.0

@@ -64,7 +64,7 @@ def test_check_library_project_then_recheck(tmp_path: Path,
                  "-o", str(tmp_path / "fixed"), "--workers", "2"]) == 0
     cert = json.loads((tmp_path / "fixed" / "certificate.json").read_text())
     fixed = load_library(tmp_path / "fixed")
-    assert cert["library_sha256"] == fixed.sha256 and cert["spec_sha256"] == task.sha256
+    assert cert["library_sha256"] == fixed.sha256 and cert["grids_sha256"] == fixed.grids_sha256
     assert {e["status"] for e in cert["entries"]} <= {"certified", "projected-and-certified"}
     original = load_library(tmp_path / "lib")
     for i in range(len(fixed)):  # hidden layers are never touched

@@ -12,7 +12,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from nsverify.checker import check_certificate
+from nsverify.artifacts import canonical_json, sha256_hex
+from nsverify.checker import InputProblem, check_certificate
 from nsverify.cli import main
 from nsverify.nn import ReluNetwork, save_library
 from nsverify.spec import load_task
@@ -47,11 +48,15 @@ def test_every_mutant_is_rejected_with_its_reason(certified: tuple[Path, Path],
                                                   tmp_path: Path) -> None:
     cert, lib = certified
     corpus = build_corpus(cert, lib, DUBINS, tmp_path)
-    assert len(corpus) >= 21
+    assert len(corpus) >= 27
     for name, mutant, library, expected in corpus:
-        report = check_certificate(mutant, library, DUBINS)
-        assert not report.verified, f"mutant {name} was accepted"
-        reasons = " | ".join(report.failures())
+        try:
+            report = check_certificate(mutant, library, DUBINS)
+        except InputProblem as exc:  # not a certificate of the documented form (exit 2)
+            reasons = str(exc)
+        else:
+            assert not report.verified, f"mutant {name} was accepted"
+            reasons = " | ".join(report.failures())
         assert expected in reasons, f"mutant {name}: expected {expected!r}, got {reasons}"
 
 
@@ -156,3 +161,143 @@ def test_lipschitz_psd_for_two_outputs() -> None:
     _check_lipschitz("4/1", [k], 2)
     with pytest.raises(Rejected):
         _check_lipschitz(f"{math.floor(4 * 2**20) - 1}/{2**20}", [k], 2)
+
+
+def _line_task(tmp_path: Path) -> Path:
+    spec = tmp_path / "line.toml"
+    spec.write_text("""
+name = "line"
+[state_space]
+lower = [0.0]
+upper = [1.0]
+cells = [2]
+[controller_space]
+lower = [[-1.0, -1.0]]
+upper = [[1.0, 1.0]]
+cells = [[1, 1]]
+[dynamics]
+model = "integrator"
+noise_std = [0.1]
+[propositions]
+goal = [ { lower = [0.5], upper = [1.0] } ]
+[task]
+formula = "F[0,2] goal"
+horizon = 2
+initial = [ { lower = [0.0], upper = [0.5] } ]
+probability = 0.5
+""")
+    return spec
+
+
+def test_a_library_listing_one_pair_twice_is_refused(tmp_path: Path,
+                                                     capsys: pytest.CaptureFixture[str]) -> None:
+    """The review's repro: the manifest lists (0, 0) twice; network #0 is outside P and #1
+    inside.  Indexing by (q, P) checked only #1, and set comparisons hid the duplicate."""
+    spec = _line_task(tmp_path)
+    task = load_task(spec)
+    outside = ReluNetwork.from_layers([([[1.0]], [0.0]), ([[5.0]], [0.0])])  # K' = 5 > 1
+    inside = ReluNetwork.from_layers([([[1.0]], [0.0]), ([[0.5]], [0.0])])
+    save_library(tmp_path / "good", task.state_grid, task.controller_grid, [(0, 0)], [inside])
+    assert main(["check-library", str(tmp_path / "good"), "--spec", str(spec)]) == 0
+    save_library(tmp_path / "bad", task.state_grid, task.controller_grid, [(0, 0), (1, 0)],
+                 [outside, inside])
+    manifest = json.loads((tmp_path / "bad" / "manifest.json").read_text())
+    manifest["entries"][1]["q"] = 0
+    (tmp_path / "bad" / "manifest.json").write_text(json.dumps(manifest))
+    cert = json.loads((tmp_path / "good" / "certificate.json").read_text())
+    cert["library_sha256"] = sha256_hex(canonical_json(manifest))
+    (tmp_path / "forged.json").write_bytes(canonical_json(cert))
+    capsys.readouterr()
+    for extra in ([], ["--z3"]):
+        assert main(["check-certificate", str(tmp_path / "forged.json"), "--library",
+                     str(tmp_path / "bad"), *extra]) == 2
+        assert "entries[1]: duplicates (q=0, P=0)" in capsys.readouterr().err
+    assert main(["bound", str(spec), "--library", str(tmp_path / "bad"), "--certificate",
+                 str(tmp_path / "forged.json")]) == 2
+    assert "duplicates (q=0, P=0)" in capsys.readouterr().err
+
+
+BAD_LIBRARIES = sorted(p for p in (Path(__file__).parent / "assets" / "bad_libraries").iterdir()
+                       if p.is_dir())
+
+
+@pytest.mark.parametrize("folder", BAD_LIBRARIES, ids=[p.name for p in BAD_LIBRARIES])
+def test_the_checker_applies_every_structural_rule_of_the_library(folder: Path) -> None:
+    """Exactly the declared tensor set (a layers.2.* beyond the architecture is not
+    ignored), float64, integer entries, no duplicate JSON keys: the checker's own reader
+    refuses each corrupt library with the same reason as the loader."""
+    from nsverify.checker.inputs import read_library
+
+    expected = (folder / "expect.txt").read_text().strip()
+    if expected == "manifest.json is missing":
+        expected = "cannot read the library manifest"
+    with pytest.raises(InputProblem) as info:
+        read_library(folder)
+    assert expected in str(info.value)
+
+
+def test_duplicate_keys_nan_and_infinity_are_refused(certified: tuple[Path, Path],
+                                                     tmp_path: Path) -> None:
+    """One byte string, one meaning: json.loads lets the last duplicate win and reads NaN;
+    the trusted base refuses both, in certificates and in specs."""
+    from nsverify.checker.inputs import read_spec
+
+    cert, lib = certified
+    data = cert.read_bytes()
+    assert data.count(b'"lipschitz":') >= 2
+    cases = {
+        "duplicate key 'lipschitz'": data.replace(b'"lipschitz":', b'"lipschitz":"0/1",'
+                                                 b'"lipschitz":', 1),
+        "NaN has no JSON spelling": data.replace(b'"projection_objective":', b'"x":NaN,'
+                                                 b'"projection_objective":', 1),
+        "Infinity has no JSON spelling": data.replace(b'"projection_objective":',
+                                                      b'"x":-Infinity,"projection_objective":', 1),
+    }
+    for fragment, forged in cases.items():
+        (tmp_path / "forged.json").write_bytes(forged)
+        with pytest.raises(InputProblem, match=fragment):
+            check_certificate(tmp_path / "forged.json", lib, DUBINS)
+    spec = tmp_path / "nan.toml"
+    spec.write_text(DUBINS.read_text().replace("noise_std = [0.05, 0.05, 0.05]",
+                                               "noise_std = [0.05, nan, 0.05]"))
+    with pytest.raises(InputProblem, match=r"noise_std\[1\] is nan"):
+        read_spec(spec)
+
+
+def test_a_certificate_binds_the_grids_not_the_task(certified: tuple[Path, Path],
+                                                    tmp_path: Path) -> None:
+    """A comment appended to the spec, or another obstacle, changes the task but not what
+    the certificate proves, so it still verifies; other grids do not."""
+    cert, lib = certified
+    assert check_certificate(cert, lib).verified  # no spec at all
+    changed = tmp_path / "changed.toml"
+    changed.write_text(DUBINS.read_text().replace(
+        "upper = [3.499999999, 2.999999999, 6.283185307179586]",
+        "upper = [2.999999999, 2.999999999, 6.283185307179586]") + "\n# a comment\n")
+    assert load_task(changed).sha256 != load_task(DUBINS).sha256
+    assert check_certificate(cert, lib, changed).verified
+    other = tmp_path / "other.toml"
+    other.write_text(DUBINS.read_text().replace("cells = [10, 10, 8]", "cells = [10, 10, 16]"))
+    report = check_certificate(cert, lib, other)
+    assert not report.verified and "grids: the library's grids differ" in report.failures()[0]
+
+
+def test_one_library_and_certificate_serve_every_workspace(certified: tuple[Path, Path],
+                                                           tmp_path: Path) -> None:
+    """The paper trains once and reveals the task at runtime: plans for the five runtime
+    obstacle configurations reuse the same certificate, with no re-certification."""
+    from nsverify.artifacts import keygen
+
+    cert, lib = certified
+    before = cert.read_bytes()
+    specs = [ROOT / "specs" / f"dubins_c{config}.toml" for config in range(5)]
+    assert len({load_task(spec).sha256 for spec in specs}) == 5
+    for spec in specs:
+        assert check_certificate(cert, lib, spec).verified
+    keygen(tmp_path / "key")
+    assert main(["plan", str(specs[0]), "--library", str(lib), "--certificate", str(cert),
+                 "--key", str(tmp_path / "key"), "-o", str(tmp_path / "c0.plan")]) == 0
+    assert main(["verify-plan", str(tmp_path / "c0.plan"), "--public-key",
+                 str(tmp_path / "key.pub"), "--spec", str(specs[0]), "--library", str(lib),
+                 "--certificate", str(cert)]) == 0
+    assert cert.read_bytes() == before

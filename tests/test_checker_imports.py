@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 
 CHECKER = Path(__file__).resolve().parents[1] / "nsverify" / "checker"
-ALLOWED = {"numpy", "safetensors", "z3", "nsverify.artifacts", "nsverify.checker"}
+ALLOWED = {"numpy", "z3", "nsverify.artifacts", "nsverify.checker"}
 
 
 def test_checker_imports_only_the_trusted_base() -> None:

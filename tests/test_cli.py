@@ -45,6 +45,8 @@ def test_dfa_dot_and_table(capsys: pytest.CaptureFixture[str]) -> None:
         (["dfa", "F a", "--props", "b"], "leaves out"),
         (["dfa", "F a", "--letters", "a b"], "not a list of letters"),
         (["dfa", "F a", "--json", "-o", "/nonexistent/dir/x.json"], "does not exist"),
+        (["dfa", "F a", "--props", ",".join(["a", *(f"p{i}" for i in range(40))])],
+         "2^41 letters are too many"),
         (["demo", "--specs", "/nonexistent"], "cannot read"),
     ],
 )

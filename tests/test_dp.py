@@ -122,6 +122,25 @@ def test_unavailable_rows_are_never_chosen() -> None:
 
 
 @given(random_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 4), st.data())
+@settings(max_examples=60, deadline=None)
+def test_few_built_rows_give_the_dense_result_bit_for_bit(t: np.ndarray, formula, horizon: int,
+                                                          data) -> None:  # type: ignore[no-untyped-def]
+    """The DP over the built rows only (taken when at most half are built) is the same
+    arithmetic as the dense pass with the unbuilt rows masked, bit for bit."""
+    n, m, _ = t.shape
+    labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
+    mdp, dfa = _explicit(t, formula)
+    built = np.array([data.draw(st.booleans()) for _ in range(n * m)])
+    built[: n * m // 2 + 1] &= data.draw(st.booleans())  # mostly unbuilt some of the time
+    partial = FiniteMDP(mdp.matrix.multiply(built[:, None]).tocsr(), mdp.lost, mdp.outside,
+                        built, n, m)
+    ours = dp_plan(partial, dfa, labels, horizon, compact=True)
+    other = dp_plan(partial, dfa, labels, horizon, compact=False)
+    assert np.array_equal(ours.values.view(np.uint64), other.values.view(np.uint64))
+    assert np.array_equal(ours.policy, other.policy)
+
+
+@given(random_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 4), st.data())
 @settings(max_examples=25, deadline=None)
 def test_dp_equals_storm(t: np.ndarray, formula, horizon: int, data) -> None:  # type: ignore[no-untyped-def]
     pytest.importorskip("stormpy", reason="Storm not installed: pip install stormpy==2.0.0")

@@ -83,34 +83,65 @@ def test_inside_union_is_exact(args: tuple[Box, list[Box]]) -> None:
     assert inside_union(cell, boxes) == _brute_inside(cell, boxes)
 
 
-@given(st.integers(1, 3).flatmap(lambda n: st.lists(lattice_boxes(n), min_size=1, max_size=3)))
-@settings(max_examples=200, deadline=None)
-def test_grid_masks_match_box_relations(boxes: list[Box]) -> None:
+def _lattice_points(n: int, periodic: bool) -> np.ndarray:
+    """Every point of the 1/8 lattice of [0, 2]^n: all cell and box faces and corners."""
+    axis = np.arange(0, 17) / 8
+    pts = np.array(list(product(axis, repeat=n)))
+    return pts[np.all(pts < 2.0, axis=1)] if periodic else pts
+
+
+def _brute_meets(grid: StateGrid, boxes: list[Box]) -> np.ndarray:
+    """Point-set truth: a cell meets the region iff a point that abs maps to the cell
+    lies in a closed box (the lattice holds a witness whenever one exists)."""
+    pts = _lattice_points(grid.n, any(grid.periodic))
+    cells = grid.abs(grid.wrap(pts))
+    hit = np.any([b.contains_points(pts) for b in boxes], axis=0)
+    out = np.zeros(grid.n_cells, dtype=bool)
+    out[cells[hit & (cells >= 0)]] = True
+    return out
+
+
+@given(st.integers(1, 3).flatmap(lambda n: st.lists(lattice_boxes(n), min_size=1, max_size=3)),
+       st.booleans())
+@settings(max_examples=300, deadline=None)
+def test_grid_masks_match_box_relations(boxes: list[Box], periodic: bool) -> None:
     n = boxes[0].dim
-    grid = StateGrid((0.0,) * n, (2.0,) * n, (4,) * n, (False,) * n)
+    grid = StateGrid((0.0,) * n, (2.0,) * n, (4,) * n, (periodic,) * n)
     inside, meets = cells_inside(grid, boxes), cells_meeting(grid, boxes)
+    assert np.array_equal(meets, _brute_meets(grid, boxes))
     for q in range(grid.n_cells):
-        cell = grid.cell_box(q)
-        assert inside[q] == _brute_inside(cell, boxes)
-        assert meets[q] == any(all(b.lower[d] < cell.upper[d] and b.upper[d] > cell.lower[d]
-                                   for d in range(n)) for b in boxes)
+        assert inside[q] == _brute_inside(grid.cell_box(q), boxes)
+
+
+def test_a_face_on_an_upper_cell_edge_labels_the_next_cell() -> None:
+    """The 1-D repro of the review: x0 = 0.5 lies in cell 50 = [0.50, 0.51) and in the
+    closed obstacle [0.49, 0.5], so the negative-only label must claim cell 50."""
+    grid = StateGrid((0.0,), (1.0,), (100,), (True,))
+    obstacle = [Box((0.49,), (0.5,))]
+    meets = cells_meeting(grid, obstacle)
+    assert meets[49] and meets[50] and meets.sum() == 2
+    assert grid.abs(np.array([[0.5]]))[0] == 50 and obstacle[0].contains_points(np.array([[0.5]]))
+    last = StateGrid((0.0,), (1.0,), (4,), (False,))  # the last cell of an axis is closed
+    assert cells_meeting(last, [Box((1.0,), (1.0,))]).tolist() == [False, False, False, True]
+    torus = StateGrid((0.0,), (1.0,), (4,), (True,))  # ... unless the axis wraps
+    assert not cells_meeting(torus, [Box((1.0,), (1.0,))]).any()
 
 
 @given(st.lists(lattice_boxes(2), min_size=1, max_size=3),
-       st.lists(lattice_boxes(2), min_size=1, max_size=3), st.data())
+       st.lists(lattice_boxes(2), min_size=1, max_size=3))
 @settings(max_examples=200, deadline=None)
-def test_labelling_polarity_is_sound(goal: list[Box], obs: list[Box], data: st.DataObject) -> None:
-    """Positive: labelled cells lie inside; negative: unlabelled cells' interiors avoid it."""
+def test_labelling_polarity_is_sound(goal: list[Box], obs: list[Box]) -> None:
+    """Positive: every point of a labelled cell is in the region; negative: no point of
+    an unlabelled cell is -- faces and corners included (the 1/8 lattice)."""
     grid = StateGrid((0.0, 0.0), (2.0, 2.0), (4, 4), (False, False))
     labelling = label_cells(grid, {"goal": goal, "obs": obs}, parse_cosafe("!obs U goal"))
-    rng = np.random.default_rng(data.draw(st.integers(0, 2**32 - 1)))
+    pts = _lattice_points(2, False)
+    cells = grid.abs(pts)
+    in_goal = np.any([b.contains_points(pts) for b in goal], axis=0)
+    in_obs = np.any([b.contains_points(pts) for b in obs], axis=0)
     for q in range(grid.n_cells):
-        lo, hi = grid.cell_bounds(q)
-        pts = lo + (hi - lo) * rng.uniform(0.001, 0.999, size=(64, 2))
-        letter = labelling.letter(q)
-        in_goal = np.any([b.contains_points(pts) for b in goal], axis=0)
-        in_obs = np.any([b.contains_points(pts) for b in obs], axis=0)
+        letter, here = labelling.letter(q), cells == q
         if "goal" in letter:
-            assert in_goal.all()
+            assert in_goal[here].all()
         if "obs" not in letter:
-            assert not in_obs.any()
+            assert not in_obs[here].any()

@@ -220,3 +220,15 @@ def test_unknown_letter_is_an_error() -> None:
     assert dfa.step(0, {"goal", "unrelated"}) in dfa.accepting
     with pytest.raises(AlphabetError, match="not in this DFA's alphabet"):
         dfa.step(0, {"obs"})
+
+
+def test_dot_names_the_rejecting_sink_false() -> None:
+    """`nsverify dfa a --dot` used to call the rejecting sink "true" in its tooltip."""
+    from nsverify.logic import compile_dfa
+
+    dfa = compile_dfa("a")
+    sink = next(s for s in range(dfa.n_states)
+                if s not in dfa.accepting and all(t == s for t in dfa.delta[s]))
+    dot = dfa.to_dot()
+    assert f'{sink} [shape=circle, label="{sink}", tooltip="false"]' in dot
+    assert all(f'label="{s}", tooltip="true"' in dot for s in dfa.accepting)

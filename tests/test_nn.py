@@ -84,3 +84,20 @@ def test_corrupt_libraries_are_rejected(folder: Path) -> None:
 def test_not_a_folder(tmp_path: Path) -> None:
     with pytest.raises(LibraryError, match="is not a folder"):
         load_library(tmp_path / "nothing")
+
+
+def test_random_libraries_need_the_projection() -> None:
+    """On the toy spec (a K' range centred on 0) the output layer used to be exactly 0, so
+    every network was a constant and --project had nothing to do."""
+    from nsverify.verify.certify import certify_entry
+
+    task = load_task(ROOT / "specs" / "toy_t1.toml")
+    pairs, nets = random_library(task.state_grid, task.controller_grid, (4,), seed=1)
+    assert all(np.abs(net.weights[-1]).max() > 0 for net in nets)
+    statuses = []
+    for (q, p), net in zip(pairs, nets, strict=True):
+        ql, qu = task.state_grid.cell_bounds(q)
+        pl, pu = task.controller_grid.bounds(p)
+        statuses.append(certify_entry(net, q, p, ql[0], qu[0], pl[0], pu[0], False)
+                        .record["status"])
+    assert "violates" in statuses and "certified" in statuses

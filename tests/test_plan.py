@@ -11,12 +11,25 @@ import numpy as np
 import pytest
 
 from nsverify.abstraction import build_mdp
-from nsverify.artifacts import keygen, load_public_key, load_signer
+from nsverify.artifacts import (
+    canonical_json,
+    decode_array,
+    encode_array,
+    keygen,
+    load_public_key,
+    load_signer,
+)
 from nsverify.cli import main
 from nsverify.errors import PlanError
 from nsverify.nn import load_library, random_library, save_library
 from nsverify.planning import dp_plan, task_dfa
-from nsverify.planning.plan import build_payload, read_envelope, verify_plan, write_plan
+from nsverify.planning.plan import (
+    VerifiedPlan,
+    build_payload,
+    read_envelope,
+    verify_plan,
+    write_plan,
+)
 from nsverify.planning.runtime import ComposedPlanner
 from nsverify.planning.simulate import clopper_pearson, simulate, simulate_abstract
 from nsverify.spec import load_task
@@ -42,9 +55,15 @@ def planned(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     return paths
 
 
+def _verified(planned: dict[str, Path]) -> VerifiedPlan:
+    return verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+
+
 def test_round_trip_and_recheck(planned: dict[str, Path]) -> None:
-    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]), TOY,
-                       planned["lib"], planned["cert"])
+    verified = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]),
+                           TOY, planned["lib"], planned["cert"])
+    assert "cell labels" in verified.checked and "certificate hash" in verified.checked
+    plan = verified.plan
     assert plan.horizon == 3 and plan.policy.shape[0] == 3
     assert (planned["key"].stat().st_mode & 0o777) == 0o600
     assert main(["verify-plan", str(planned["plan"]), "--public-key", str(planned["pub"]),
@@ -96,10 +115,50 @@ def test_wrong_key_type_and_hashes(planned: dict[str, Path], tmp_path: Path) -> 
         verify_plan(envelope, load_public_key(planned["pub"]), certificate=bad_cert)
     doc = json.loads(base64.b64decode(envelope["payload"]))
     doc["values"]["sha256"] = "0" * 64
-    forged = sign(json.dumps(doc).encode(), "application/vnd.nsverify.plan+json", signer)
+    forged = sign(canonical_json(doc), "application/vnd.nsverify.plan+json", signer)
     with pytest.raises(PlanError, match="hash check failed: the bytes of values"):
         verify_plan(forged, load_public_key(planned["pub"]))
     assert task.name == "toy_t1"
+
+
+def _signed(planned: dict[str, Path], payload: bytes) -> dict:  # type: ignore[type-arg]
+    from nsverify.artifacts import sign
+
+    return sign(payload, "application/vnd.nsverify.plan+json", load_signer(planned["key"]))
+
+
+def test_non_canonical_payloads_are_rejected(planned: dict[str, Path]) -> None:
+    """Two readers must never see different content under one signature: duplicate keys
+    (last one wins in json.loads), NaN, and any non-canonical spelling are refused."""
+    payload = base64.b64decode(read_envelope(planned["plan"])["payload"])
+    key = load_public_key(planned["pub"])
+    doc = json.loads(payload)
+    pretty = json.dumps(doc, sort_keys=True, indent=1).encode()
+    with pytest.raises(PlanError, match="not in canonical JSON form"):
+        verify_plan(_signed(planned, pretty), key)
+    duplicated = payload[:-1] + b',"horizon":2}'
+    with pytest.raises(PlanError, match="duplicate key 'horizon'"):
+        verify_plan(_signed(planned, duplicated), key)
+    with pytest.raises(PlanError, match="NaN"):
+        verify_plan(_signed(planned, payload.replace(b'"horizon":3', b'"horizon":NaN')), key)
+
+
+def test_plan_labels_are_rechecked_against_the_spec(planned: dict[str, Path]) -> None:
+    """A signed plan whose labels claim a cell is not the obstacle q4 (an unsound label)
+    verifies without the spec, and is refused with it."""
+    payload = base64.b64decode(read_envelope(planned["plan"])["payload"])
+    doc = json.loads(payload)
+    letters = doc["dfa"]["letters"]
+    labels = decode_array(doc["labels"], "labels")
+    task = load_task(TOY)
+    q4 = int(np.flatnonzero(task.labelling.cell_letter == letters.index(["q4"]))[0])
+    labels[q4] = letters.index([])
+    doc["labels"] = encode_array(labels)
+    forged = _signed(planned, canonical_json(doc))
+    key = load_public_key(planned["pub"])
+    assert "cell labels" not in verify_plan(forged, key).checked
+    with pytest.raises(PlanError, match=f"cell {q4} is not labelled 'q4' but meets"):
+        verify_plan(forged, key, TOY)
 
 
 def test_verify_plan_cli_exit_codes(planned: dict[str, Path], tmp_path: Path) -> None:
@@ -115,13 +174,26 @@ def test_runtime_refuses_unverified_plans(planned: dict[str, Path], tmp_path: Pa
     bad.write_text(json.dumps(envelope))
     assert main(["simulate", str(bad), "--library", str(planned["lib"]), "--spec", str(TOY),
                  "--public-key", str(planned["pub"]), "--episodes", "5"]) == 1
-    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+    verified = _verified(planned)
     task = load_task(TOY)
     other_lib = tmp_path / "otherlib"
     pairs, nets = random_library(task.state_grid, task.controller_grid, (3,), seed=99)
     save_library(other_lib, task.state_grid, task.controller_grid, pairs, nets, task.sha256)
     with pytest.raises(PlanError, match="library hash check failed"):
-        ComposedPlanner(plan, load_library(other_lib), task.state_grid)
+        ComposedPlanner(verified, load_library(other_lib), task.state_grid)
+
+
+def test_runtime_accepts_only_verified_plans(planned: dict[str, Path]) -> None:
+    """The Plan content alone is not enough for the runtime, and a VerifiedPlan cannot be
+    made except by verify_plan."""
+    verified = _verified(planned)
+    task = load_task(TOY)
+    library = load_library(planned["lib"])
+    with pytest.raises(PlanError, match="runs only verified plans"):
+        ComposedPlanner(verified.plan, library, task.state_grid)  # type: ignore[arg-type]
+    with pytest.raises(PlanError, match="comes only from verify_plan"):
+        VerifiedPlan(verified.plan, ("signature",), object())
+    assert ComposedPlanner(verified, library, task.state_grid).plan is verified.plan
 
 
 def test_missing_network_is_a_clear_error(planned: dict[str, Path], tmp_path: Path) -> None:
@@ -131,8 +203,9 @@ def test_missing_network_is_a_clear_error(planned: dict[str, Path], tmp_path: Pa
     save_library(tmp_path / "partial", task.state_grid, task.controller_grid,
                  [lib.entries[i] for i in keep], [lib.network(i) for i in keep], task.sha256)
     partial = load_library(tmp_path / "partial")
-    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
-    forged = type(plan)(**{**plan.__dict__, "library_sha256": partial.sha256})
+    doc = json.loads(base64.b64decode(read_envelope(planned["plan"])["payload"]))
+    doc["library_sha256"] = partial.sha256  # a plan signed for the partial library
+    forged = verify_plan(_signed(planned, canonical_json(doc)), load_public_key(planned["pub"]))
     runtime = ComposedPlanner(forged, partial, task.state_grid)
     with pytest.raises(PlanError, match="does not contain"):
         runtime.network(0, 0)
@@ -148,7 +221,8 @@ def test_abstract_simulation_matches_values(tmp_path: Path) -> None:
                             {"spec_sha256": task.sha256, "library_sha256": "0" * 64,
                              "certificate_sha256": "0" * 64}, {}, {})
     write_plan(tmp_path / "p.plan", payload, load_signer(tmp_path / "k"))
-    plan = verify_plan(read_envelope(tmp_path / "p.plan"), load_public_key(tmp_path / "k.pub"))
+    plan = verify_plan(read_envelope(tmp_path / "p.plan"),
+                       load_public_key(tmp_path / "k.pub")).plan
     q0 = int(task.x0[0])
     want = plan.values[q0, plan.delta[plan.initial, plan.labels[q0]]]
     wins = simulate_abstract(mdp, plan, q0, 2000, seed=1)
@@ -158,9 +232,9 @@ def test_abstract_simulation_matches_values(tmp_path: Path) -> None:
 
 def test_closed_loop_simulation_and_plot(planned: dict[str, Path], tmp_path: Path) -> None:
     task = load_task(TOY)
-    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
-    runtime = ComposedPlanner(plan, load_library(planned["lib"]), task.state_grid)
-    sim = simulate(task, plan, runtime, 200, seed=0)
+    runtime = ComposedPlanner(_verified(planned), load_library(planned["lib"]),
+                              task.state_grid)
+    sim = simulate(task, runtime, 200, seed=0)
     assert sim.trajectories.shape == (200, 4, 2) and 0 < sim.success.mean() <= 1
     assert np.all(np.isin(sim.start_cells, task.x0))
     out = tmp_path / "runs.png"
@@ -215,12 +289,13 @@ probability = 0.1
     assert main(["plan", str(spec), "--library", str(tmp_path / "lib"), "--certificate",
                  str(tmp_path / "lib" / "certificate.json"), "--key", str(tmp_path / "k"),
                  "-o", str(tmp_path / "p.plan")]) == 0
-    plan = verify_plan(read_envelope(tmp_path / "p.plan"), load_public_key(tmp_path / "k.pub"))
+    verified = verify_plan(read_envelope(tmp_path / "p.plan"), load_public_key(tmp_path / "k.pub"))
+    plan = verified.plan
     constants = theorem_constants(task, {q: Fraction(0) for q in range(100)}, 3)
     assert constants is not None and constants.bound_theorem1 < 0.2, "bound must be informative"
     bound = float(constants.bound_theorem1)
-    runtime = ComposedPlanner(plan, load_library(tmp_path / "lib"), task.state_grid)
-    sim = simulate(task, plan, runtime, 4000, seed=3)
+    runtime = ComposedPlanner(verified, load_library(tmp_path / "lib"), task.state_grid)
+    sim = simulate(task, runtime, 4000, seed=3)
     rng_cells = sim.start_cells
     for q0 in task.x0[::5]:
         runs = rng_cells == q0
@@ -238,7 +313,7 @@ def test_bound_reads_values_from_a_verified_plan(planned: dict[str, Path],
     assert "--public-key" in capsys.readouterr().err
     assert main([*argv, "--public-key", str(planned["pub"])]) == 0
     doc = json.loads(capsys.readouterr().out)
-    plan = verify_plan(read_envelope(planned["plan"]), load_public_key(planned["pub"]))
+    plan = _verified(planned).plan
     assert doc["initial"][0]["value"] == plan.values[0, plan.delta[plan.initial,
                                                                    plan.labels[0]]]
     assert main([*argv, "--public-key", str(planned["other"])]) == 2

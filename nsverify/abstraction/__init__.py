@@ -7,8 +7,9 @@ from nsverify.abstraction.mdp import (
     build_mdp,
     load_mdp,
     mean_function,
+    require_rows_fit,
     save_mdp,
 )
 
 __all__ = ["MDP_FORMAT", "FiniteMDP", "KernelOptions", "build_mdp", "interval_mass", "load_mdp",
-           "mean_function", "save_mdp"]
+           "mean_function", "require_rows_fit", "save_mdp"]

@@ -11,6 +11,8 @@ Alg. 6 builds only some (q, P) pairs: rows that were not requested are empty, ha
 
 from __future__ import annotations
 
+import math
+import zipfile
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import scipy.sparse as sp
 
+from nsverify import resources
 from nsverify.abstraction.kernel import KernelOptions, gaussian_rows, window_half_width
 from nsverify.artifacts import atomic_path
 from nsverify.dynamics import build_model, fit_gp
@@ -25,7 +28,8 @@ from nsverify.errors import InputError
 from nsverify.geometry import kappa
 from nsverify.spec.model import Task
 
-__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "mean_function", "save_mdp"]
+__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "mean_function",
+           "require_rows_fit", "save_mdp"]
 
 MDP_FORMAT = "nsverify-mdp/1"
 Progress = Callable[[int], None]
@@ -76,6 +80,72 @@ def mean_function(task: Task) -> Callable[[np.ndarray, np.ndarray], np.ndarray]:
     return mean
 
 
+def _entries_bound(task: Task, halves: tuple[int, ...], truncation: float) -> int:
+    """At most this many entries per row: the window, and (stored entries have mass
+    ``>= truncation`` and sum to ``<= 1``) ``1 / truncation``."""
+    window = math.prod(min(c, 2 * h + 1) for c, h in zip(task.state_grid.cells, halves,
+                                                          strict=True))
+    return min(window, math.floor(1 / truncation)) if truncation > 0 else window
+
+
+def _sampled_entries(task: Task, mean: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                     halves: tuple[int, ...], truncation: float, count: int) -> float:
+    """Stored entries per row, averaged over ``count`` random rows built for real."""
+    grid, ctrl = task.state_grid, task.controller_grid
+    rng = np.random.default_rng(0)
+    z = grid.center(rng.integers(0, math.prod(grid.cells), count))
+    u = kappa(z, ctrl.center(rng.integers(0, math.prod(ctrl.flat_cells), count)))
+    block = gaussian_rows(mean(z, u), np.asarray(task.dynamics.noise_std),
+                          np.asarray(grid.lower), np.asarray(grid.upper), grid.cells,
+                          grid.periodic, halves, truncation)
+    return len(block.mass) / count
+
+
+_HINT = "use fewer cells or partitions, a larger --truncation, or a machine with more memory."
+
+
+def _what(task: Task, rows: int | None) -> str:
+    cells, parts = math.prod(task.state_grid.cells), math.prod(task.controller_grid.flat_cells)
+    built = "" if rows is None else f" ({rows:,} rows)"
+    return (f"{task.path or 'the spec'}: the symbolic model over {cells:,} cells x {parts:,} "
+            f"partitions{built}")
+
+
+def require_rows_fit(task: Task) -> None:
+    """Refuse (ResourceError) a task whose model's per-row arrays alone -- allocated for
+    every (q, P) pair, whichever rows are built -- cannot fit in memory.  Cheap: commands
+    call it before any other work."""
+    cells, parts = math.prod(task.state_grid.cells), math.prod(task.controller_grid.flat_cells)
+    resources.require(resources.mdp_bytes(task.n, cells, parts, 0, 0, 0), _what(task, None),
+                      _HINT)
+
+
+def _check_memory(task: Task, partitions: Mapping[int, Sequence[int]] | None,
+                  mean: Callable[[np.ndarray, np.ndarray], np.ndarray],
+                  halves: tuple[int, ...], options: KernelOptions) -> None:
+    """Refuse a model whose arrays cannot fit, before allocating them: the per-row arrays
+    alone, then with the bound on entries per row, else with the entries measured on a
+    sample of rows (as many as fit, at most 64)."""
+    grid, ctrl = task.state_grid, task.controller_grid
+    cells, parts = math.prod(grid.cells), math.prod(ctrl.flat_cells)
+    rows = cells * parts if partitions is None else sum(len(v) for v in partitions.values())
+    what, hint = _what(task, rows), _HINT
+    chunk = min(rows, options.rows_per_chunk)
+    require_rows_fit(task)
+    resources.require(resources.mdp_bytes(grid.n, cells, parts, rows, 0, chunk), what, hint)
+    bound = _entries_bound(task, halves, options.truncation)
+    if resources.mdp_bytes(grid.n, cells, parts, rows, bound, chunk) <= \
+            resources.available_bytes():
+        return
+    sample = resources.mdp_bytes(grid.n, 1, 1, 1, bound, 1)
+    resources.require(sample, f"{what}: building one row of up to {bound:,} entries", hint)
+    count = max(1, min(64, resources.available_bytes() // (4 * sample)))
+    entries = math.ceil(1.25 * _sampled_entries(task, mean, halves, options.truncation,
+                                                count)) + 1
+    resources.require(resources.mdp_bytes(grid.n, cells, parts, rows, entries, chunk),
+                      f"{what} with about {entries:,} entries per row", hint)
+
+
 def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
               options: KernelOptions | None = None,
               progress: Progress | None = None) -> FiniteMDP:
@@ -83,12 +153,13 @@ def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
     options = options if options is not None else KernelOptions()
     grid, ctrl = task.state_grid, task.controller_grid
     n_cells, n_parts = grid.n_cells, ctrl.n_partitions
-    mean = mean_function(task)
-    centers, params = grid.all_centers(), ctrl.all_centers()
     sigma = np.asarray(task.dynamics.noise_std)
-    lower, upper = np.asarray(grid.lower), np.asarray(grid.upper)
     halves = tuple(window_half_width(s, w, options.truncation)
                    for s, w in zip(sigma, grid.widths, strict=True))
+    mean = mean_function(task)
+    _check_memory(task, partitions, mean, halves, options)
+    centers, params = grid.all_centers(), ctrl.all_centers()
+    lower, upper = np.asarray(grid.lower), np.asarray(grid.upper)
     rows = _requested_rows(n_cells, n_parts, partitions)
     total_rows = n_cells * n_parts
     counts = np.zeros(total_rows, dtype=np.int64)
@@ -144,13 +215,19 @@ def load_mdp(path: str | Path) -> FiniteMDP:
     try:
         with np.load(path, allow_pickle=False) as f:
             arrays = {k: f[k] for k in f.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"cannot read the model {path}: {exc}") from None
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
+        raise InputError(f"cannot read the model {path}: {exc}",
+                         hint="pass a model written by nsverify abstract -o MODEL.npz.") from None
     needed = {"indptr", "indices", "data", "shape", "lost", "available", "n_partitions"}
     if missing := sorted(needed - set(arrays)):
         raise InputError(f"{path} is not an nsverify model: it lacks {missing}")
-    rows, n_cells = (int(v) for v in arrays["shape"])
-    n_parts = int(arrays["n_partitions"])
+    shape, parts = arrays["shape"], arrays["n_partitions"]
+    if shape.shape != (2,) or shape.dtype.kind not in "iu" or parts.shape != () or \
+            parts.dtype.kind not in "iu":
+        raise InputError(f"{path}: shape must be 2 integers and n_partitions one integer, got "
+                         f"{shape.dtype}{list(shape.shape)} and {parts.dtype}{list(parts.shape)}")
+    rows, n_cells = (int(v) for v in shape)
+    n_parts = int(parts)
     try:
         matrix = sp.csr_array((arrays["data"], arrays["indices"], arrays["indptr"]),
                               shape=(rows, n_cells))

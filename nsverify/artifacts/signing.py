@@ -1,47 +1,79 @@
 """Ed25519 keys and DSSE envelopes (securesystemslib).
 
 ``keygen`` writes a PEM private key (mode 0600) and ``KEY.pub``, a JSON public key in
-securesystemslib's format with its keyid.  ``sign`` wraps a payload in a DSSE envelope;
-``open_envelope`` verifies the signature *first* and only then returns the payload,
-raising :class:`~nsverify.errors.PlanError` with the failed check otherwise.
+securesystemslib's format with its keyid; it never replaces an existing key unless told
+to.  ``load_signer`` refuses a private key that group or others may access, as ssh does.
+``sign`` wraps a payload in a DSSE envelope; ``open_envelope`` verifies the signature
+*first* and only then returns the payload, raising :class:`~nsverify.errors.PlanError`
+with the failed check otherwise.
 """
 
 from __future__ import annotations
 
 import copy
-import json
+import os
+import stat
 from pathlib import Path
 from typing import Any
 
 from nsverify.artifacts.canonical import canonical_json
-from nsverify.artifacts.files import write_atomic
+from nsverify.artifacts.files import PRIVATE, read_limited, write_atomic
+from nsverify.artifacts.strict import loads_json
 from nsverify.errors import InputError, PlanError
 
-__all__ = ["keygen", "load_public_key", "load_signer", "open_envelope", "sign"]
+__all__ = ["KEY_LIMIT", "keygen", "load_public_key", "load_signer", "open_envelope", "sign"]
+
+KEY_LIMIT = 1 << 16  # bytes: an Ed25519 key file has a few hundred
 
 
-def keygen(path: str | Path) -> tuple[Path, Path]:
-    """Create an Ed25519 key pair: private key at ``path`` (0600), public at ``path.pub``."""
+def keygen(path: str | Path, overwrite: bool = False) -> tuple[Path, Path]:
+    """Create an Ed25519 key pair: private key at ``path`` (0600), public at ``path.pub``.
+
+    An existing ``path`` or ``path.pub`` is an error unless ``overwrite``.
+    """
     from securesystemslib.signer import CryptoSigner  # type: ignore[attr-defined]
 
-    signer = CryptoSigner.generate_ed25519()
     private, public = Path(path), Path(f"{path}.pub")
-    write_atomic(private, signer.private_bytes, mode=0o600)
+    existing = [str(p) for p in (private, public) if os.path.lexists(p)]
+    if existing and not overwrite:
+        raise InputError(f"refusing to replace the existing key file(s) {existing}",
+                         hint="choose another path, or pass --force to replace the key pair.")
+    signer = CryptoSigner.generate_ed25519()
+    write_atomic(private, signer.private_bytes, mode=PRIVATE)
     key = signer.public_key
     write_atomic(public, canonical_json({"keyid": key.keyid, **key.to_dict()}))
     return private, public
 
 
+def _private_bytes(path: Path) -> bytes:
+    """The key file's bytes, if only its owner may access it (checked on the open file)."""
+    fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)  # a FIFO must not block
+    with os.fdopen(fd, "rb") as handle:
+        mode = os.fstat(fd).st_mode
+        if not stat.S_ISREG(mode):
+            raise InputError(f"cannot load the private key {path}: it is not a regular file")
+        if mode & 0o077:
+            raise InputError(f"refusing the private key {path}: its mode {oct(mode & 0o777)} "
+                             "lets group or others access it, so it may have leaked",
+                             hint=f"if it is still secret, restrict it with: chmod 600 {path}")
+        data = handle.read(KEY_LIMIT + 1)
+    if len(data) > KEY_LIMIT:
+        raise InputError(f"cannot load the private key {path}: it has more than "
+                         f"{KEY_LIMIT:,} bytes, so it is not a key written by nsverify keygen")
+    return data
+
+
 def load_signer(path: str | Path) -> Any:
-    """The signer for a PEM private key written by :func:`keygen`."""
+    """The signer for a PEM private key written by :func:`keygen` (mode 0600 or stricter)."""
     from cryptography.hazmat.primitives.serialization import load_pem_private_key
     from securesystemslib.signer import CryptoSigner  # type: ignore[attr-defined]
 
     try:
-        key = load_pem_private_key(Path(path).read_bytes(), None)
+        key = load_pem_private_key(_private_bytes(Path(path)), None)
         return CryptoSigner(key)
     except (OSError, ValueError, TypeError) as exc:
-        raise InputError(f"cannot load the private key {path}: {exc}",
+        reason = exc.strerror if isinstance(exc, OSError) else exc
+        raise InputError(f"cannot load the private key {path}: {reason}",
                          hint="create one with: nsverify keygen -o KEY") from None
 
 
@@ -50,7 +82,9 @@ def load_public_key(path: str | Path) -> Any:
     from securesystemslib.signer import SSlibKey  # type: ignore[attr-defined]
 
     try:
-        data = json.loads(Path(path).read_text("utf-8"))
+        data = loads_json(read_limited(path, KEY_LIMIT))
+        if not isinstance(data, dict):
+            raise TypeError(f"a public key is a JSON object, not a {type(data).__name__}")
         keyid = data.pop("keyid")
         return SSlibKey.from_dict(keyid, data)
     except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:

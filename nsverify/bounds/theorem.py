@@ -8,7 +8,9 @@ reported constant is a true upper bound.
 * ``eta_P``: the largest side of a partition box (``||K - K'||_max <= eta_P`` in one box);
 * ``L_X = sup_x∈X ||(x, 1)||₂`` (what the proof needs, as ``u = K'x + b' = K (x, 1)``);
   ``L_X_paper = sup ||x||₂`` as the paper writes it;
-* ``L_P = sup ||K'||_F`` over the controller space (>= the spectral norm);
+* ``L_P = sup ||K||_F`` over the whole controller space ``P^{K x b}`` of ``K = [K' | b']``,
+  the bias column included, as the paper defines it (the Frobenius norm bounds the
+  spectral norm, so ``L_P`` bounds ``sup ||K||`` in either norm);
 * ``Lambda_i, B_i = sqrt(2/π) · max_d(1/σ_d) · Lip_x, Lip_u`` of the kernel mean on q_i
   (the L1 distance of two Gaussians with one covariance is at most
   ``sqrt(2/π) ||Σ^{-1/2}(μ1 - μ2)||₂``);
@@ -23,7 +25,6 @@ with V in [0, 1], and every factor Z in the induction can be dropped:
 
 from __future__ import annotations
 
-import itertools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -85,9 +86,15 @@ class Constants:
 
 
 def _largest_width(edges: tuple[np.ndarray, ...]) -> list[Fraction]:
-    """The widest cell of each axis, exactly, from a grid's own float edges."""
-    return [max(Fraction(float(b)) - Fraction(float(a)) for a, b in itertools.pairwise(e))
-            for e in edges]
+    """The widest cell of each axis, exactly, from a grid's own float edges.  A float
+    difference is within 2^-53 of the exact one, so only the float near-maxima can be
+    the exact maximum; they alone are compared in exact arithmetic."""
+    out = []
+    for e in edges:
+        widths = np.diff(e)
+        near = np.flatnonzero(widths >= widths.max() * (1 - 1e-9))
+        out.append(max(Fraction(float(e[i + 1])) - Fraction(float(e[i])) for i in near))
+    return out
 
 
 def _eta_q(task: Task) -> Fraction:
@@ -147,7 +154,7 @@ def theorem_constants(task: Task, network_lipschitz: Mapping[int, Fraction],
     sq = sum((_sup_square(lo, hi) for lo, hi in zip(g.lower, g.upper, strict=True)), Fraction(0))
     l_x, l_x_paper = sqrt_upper(sq + 1), sqrt_upper(sq)
     l_p = sqrt_upper(sum((_sup_square(lo, hi) for rl, rh in zip(c.lower, c.upper, strict=True)
-                          for lo, hi in zip(rl[:-1], rh[:-1], strict=True)), Fraction(0)))
+                          for lo, hi in zip(rl, rh, strict=True)), Fraction(0)))
     inv_sigma = max(1 / Fraction(s) for s in task.dynamics.noise_std)
     root = sqrt_upper(Fraction(c.m * (task.n + 1)))
     kernel = [(SQRT_2_OVER_PI * inv_sigma * lx, SQRT_2_OVER_PI * inv_sigma * lu)

@@ -1,9 +1,11 @@
-"""The trusted base: re-verifies certificates in exact arithmetic.
+"""The trusted base: re-verifies certificates (and plan labels) in exact arithmetic.
 
-It imports only the standard library, numpy (to hold loaded arrays), safetensors, z3
-and ``nsverify.artifacts`` (canonical JSON), never the code that produced a
-certificate.  Start reading at :mod:`nsverify.checker.entries`, which lists the claims
-and checks each with one short function.
+It imports only the standard library, numpy (to hold loaded arrays), z3 and
+``nsverify.artifacts`` (canonical JSON and the strict JSON/TOML readers), never the
+code that produced a certificate; it parses the safetensors container itself.  Start
+reading at :mod:`nsverify.checker.entries`, which lists the claims and checks each with
+one short function; :mod:`nsverify.checker.inputs` applies every structural rule of the
+three input formats.
 """
 
 from nsverify.checker.entries import EntryVerdict

@@ -14,7 +14,6 @@ A GP model error or a user model is not re-derived: the bound is then not certif
 
 from __future__ import annotations
 
-import itertools
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -33,19 +32,6 @@ class CheckedBound:
     reason: str
     delta_nn: Fraction = Fraction(0)
     bound_z_free: Fraction = Fraction(0)
-
-
-def _edges(lo: float, hi: float, cells: int) -> list[Fraction]:
-    step = (hi - lo) / cells
-    return [Fraction(lo + i * step) for i in range(cells)] + [Fraction(hi)]
-
-
-def _max_width(los: list[float], his: list[float], cells: list[int]) -> list[Fraction]:
-    out = []
-    for lo, hi, c in zip(los, his, cells, strict=True):
-        e = _edges(lo, hi, c)
-        out.append(max(b - a for a, b in itertools.pairwise(e)))
-    return out
 
 
 def _u0_sup(raw: dict[str, Any], cell_lo: list[Fraction], cell_hi: list[Fraction]) -> Fraction:
@@ -99,15 +85,14 @@ def recompute_bound(spec: SpecData, lipschitz: dict[int, Fraction]) -> CheckedBo
     raw = spec.raw
     if not lipschitz:
         return CheckedBound(False, "no verified networks, so no Lipschitz constants")
-    ss, cs = raw["state_space"], raw["controller_space"]
-    widths = _max_width(ss["lower"], ss["upper"], ss["cells"])
-    eta_q = sqrt_upper(sum(((w / 2) ** 2 for w in widths), Fraction(0)))
-    flat = [(lo, hi, c) for rl, rh, rc in zip(cs["lower"], cs["upper"], cs["cells"], strict=True)
-            for lo, hi, c in zip(rl, rh, rc, strict=True)]
-    eta_p = max(_max_width([f[0] for f in flat], [f[1] for f in flat], [f[2] for f in flat]))
+    state, ctrl = spec.state_grid, spec.controller_grid
+    eta_q = sqrt_upper(sum(((state.widest(d) / 2) ** 2 for d in range(len(state.cells))),
+                           Fraction(0)))
+    eta_p = max(ctrl.widest(d) for d in range(len(ctrl.cells)))
     l_x = sqrt_upper(sum((max(Fraction(a) ** 2, Fraction(b) ** 2)
-                          for a, b in zip(ss["lower"], ss["upper"], strict=True)), Fraction(1)))
-    m, n = len(cs["lower"]), len(ss["lower"])
+                          for a, b in zip(state.lower, state.upper, strict=True)), Fraction(1)))
+    n = len(state.lower)
+    m = len(ctrl.lower) // (n + 1)
     root = sqrt_upper(Fraction(m * (n + 1)))
     inv_sigma = max(1 / Fraction(s) for s in raw["dynamics"]["noise_std"])
     worst = Fraction(0)

@@ -192,8 +192,7 @@ def check_entry(entry: dict[str, Any], layers: list[tuple[np.ndarray, np.ndarray
     Coverage is proved by the entry's split-tree proof when it has one (no solver), else
     by z3; ``use_z3`` runs z3 as well, as a cross-check.
     """
-    qi, pi = entry.get("q"), entry.get("P")
-    qn, pn = (qi if isinstance(qi, int) else -1), (pi if isinstance(pi, int) else -1)
+    qn, pn = entry["q"], entry["P"]  # JSON integers: the reader checked the structure
     status = entry.get("status")
     if status not in CERTIFIED_STATUSES:
         reason = entry.get("reason") or "no reason given"

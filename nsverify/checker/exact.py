@@ -10,9 +10,10 @@ import math
 import re
 from fractions import Fraction
 
-__all__ = ["RationalError", "is_psd", "parse_rational", "sqrt_upper"]
+__all__ = ["MAX_DIGITS", "RationalError", "is_psd", "parse_rational", "sqrt_upper"]
 
 _RATIONAL = re.compile(r"-?[0-9]+/[1-9][0-9]*")
+MAX_DIGITS = 4000
 
 
 class RationalError(ValueError):
@@ -30,8 +31,11 @@ def parse_rational(text: object) -> Fraction:
     nsverify.checker.exact.RationalError: '0.5' is not a rational of the form "p/q"
     """
     if not isinstance(text, str) or not _RATIONAL.fullmatch(text):
-        raise RationalError(f"{text!r} is not a rational of the form \"p/q\"")
+        raise RationalError(f"{text!r:.80} is not a rational of the form \"p/q\"")
     num, den = text.split("/")
+    if max(len(num.lstrip("-")), len(den)) > MAX_DIGITS:
+        raise RationalError(f"a rational with {max(len(num), len(den)):,} digits is longer "
+                            f"than the {MAX_DIGITS:,} digits the format allows")
     return Fraction(int(num), int(den))
 
 

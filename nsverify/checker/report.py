@@ -1,22 +1,30 @@
-"""``check_certificate``: verify a certificate against its library and spec.
+"""``check_certificate``: verify a certificate against its library (and, if given, a spec).
 
 The report lists every global check and every entry with its verdict and reason; it is
 never a bare bool.  ``Report.verified`` is true iff everything holds.
+
+A certificate proves claims about the weights on the two grids only, so it binds the
+library (``library_sha256``) and the grids (``grids_sha256``), never a task.  With a
+spec, the spec's grids must equal the library's and the spec's labelling must be sound
+(:mod:`nsverify.checker.labelling`).  When a binding check fails the entries are not
+checked at all: they would only fail for the same reason.
+
+The per-entry work is a pure function of its job (:func:`entry_jobs`, :func:`run_job`),
+so callers may spread it over processes or machines by passing ``mapper``; the checker
+itself starts no processes.
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from fractions import Fraction
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from nsverify.checker.entries import Box, EntryVerdict, check_entry
+from nsverify.checker.exact import parse_rational
 from nsverify.checker.inputs import (
     LibraryData,
     SpecData,
@@ -26,7 +34,10 @@ from nsverify.checker.inputs import (
 )
 from nsverify.checker.labelling import aligned_problems
 
-__all__ = ["Check", "Report", "check_certificate"]
+__all__ = ["Check", "Job", "Report", "check_certificate", "entry_jobs", "run_job"]
+
+Job = tuple[dict[str, Any], list[Any], Box, Box, int, int, bool]
+Mapper = Callable[[Callable[[Job], EntryVerdict], list[Job]], Iterable[EntryVerdict]]
 
 
 @dataclass(frozen=True)
@@ -46,7 +57,8 @@ class Report:
 
     @property
     def verified(self) -> bool:
-        return all(c.ok for c in self.checks) and all(e.verified for e in self.entries)
+        return bool(self.entries) and all(c.ok for c in self.checks) and \
+            all(e.verified for e in self.entries)
 
     def verified_pairs(self) -> dict[int, list[int]]:
         """Cell -> the partitions whose networks verified."""
@@ -62,26 +74,34 @@ class Report:
                       if not e.verified]
 
 
-def _global_checks(doc: dict[str, Any], lib: LibraryData, spec: SpecData) -> Iterator[Check]:
-    yield Check("library hash", doc["library_sha256"] == lib.sha256,
-                f"certificate says {doc['library_sha256']}, the library is {lib.sha256}")
-    yield Check("spec hash", doc["spec_sha256"] == spec.sha256,
-                f"certificate says {doc['spec_sha256']}, the spec is {spec.sha256}")
+def _binding_checks(doc: dict[str, Any], lib: LibraryData) -> list[Check]:
+    return [
+        Check("library hash", doc["library_sha256"] == lib.sha256,
+              f"the certificate is for library {doc['library_sha256']}, this library is "
+              f"{lib.sha256}"),
+        Check("grids hash", doc["grids_sha256"] == lib.grids_sha256,
+              f"the certificate is for grids {doc['grids_sha256']}, the library's grids are "
+              f"{lib.grids_sha256}"),
+    ]
+
+
+def _spec_checks(lib: LibraryData, spec: SpecData) -> list[Check]:
     same = (lib.state_grid == spec.state_grid and lib.controller_grid == spec.controller_grid)
-    yield Check("grids", same, "the library's grids differ from the spec's")
+    grids = Check("grids", same, "the library's grids differ from the spec's")
+    if not same:  # the spec's labelling says nothing about this library
+        return [grids]
     problems = aligned_problems(spec.state_grid, spec.formula, spec.propositions)
-    yield Check("labelling soundness", not problems, "; ".join(problems) or "sound")
+    return [grids, Check("labelling soundness", not problems, "; ".join(problems) or "sound")]
 
 
 def _coverage_check(doc: dict[str, Any], lib: LibraryData) -> Check:
-    pairs = [(int(e["q"]), int(e["P"])) for e in lib.manifest["entries"]]
-    claimed = [(e.get("q"), e.get("P")) for e in doc["entries"] if isinstance(e, dict)]
-    missing = sorted(set(pairs) - set(claimed))
-    extra = sorted(set(claimed) - set(pairs))
-    duplicated = sorted({c for c in claimed if claimed.count(c) > 1})
-    ok = not (missing or extra or duplicated) and len(claimed) == len(doc["entries"])
+    """Entries and library networks correspond one to one (both are unique by reading)."""
+    claimed = {(e["q"], e["P"]) for e in doc["entries"]}
+    pairs = set(lib.entries)
+    missing, extra = sorted(pairs - claimed), sorted(claimed - pairs)
+    ok = not (missing or extra)
     reason = (f"missing entries {missing[:5]}, entries for networks not in the library "
-              f"{extra[:5]}, duplicated {duplicated[:5]}")
+              f"{extra[:5]}")
     return Check("one entry per library network", ok, reason if not ok else "complete")
 
 
@@ -89,44 +109,60 @@ def _fraction_box(lo: list[float], hi: list[float]) -> Box:
     return Box([Fraction(v) for v in lo], [Fraction(v) for v in hi])
 
 
-def _job(args: tuple[Any, ...]) -> EntryVerdict:
-    entry, layers, q, p, m, n, use_z3 = args
+def run_job(job: Job) -> EntryVerdict:
+    """Check one entry (a pure function of its job)."""
+    entry, layers, q, p, m, n, use_z3 = job
     return check_entry(entry, layers, q, p, m, n, use_z3)
 
 
-def _entry_jobs(doc: dict[str, Any], lib: LibraryData, use_z3: bool) -> list[tuple[Any, ...]]:
-    index = {(int(e["q"]), int(e["P"])): i for i, e in enumerate(lib.manifest["entries"])}
-    jobs = []
-    for entry in doc["entries"]:
-        key = (entry.get("q"), entry.get("P")) if isinstance(entry, dict) else None
-        if key not in index:
+def entry_jobs(doc: dict[str, Any], lib: LibraryData, use_z3: bool) -> list[Job]:
+    """One job per library network, in library order, with the certificate's entry."""
+    claims = {(e["q"], e["P"]): e for e in doc["entries"]}
+    jobs: list[Job] = []
+    for i, (q, p) in enumerate(lib.entries):
+        if (q, p) not in claims:
             continue
-        q, p = key
-        layers = [(np.asarray(w), np.asarray(b)) for w, b in lib.layers(index[key])]
-        qbox = _fraction_box(*lib.state_grid.box(q))
-        pbox = _fraction_box(*lib.controller_grid.box(p))
-        jobs.append((entry, layers, qbox, pbox, lib.m, lib.n, use_z3))
+        jobs.append((claims[(q, p)], lib.layers(i), _fraction_box(*lib.state_grid.box(q)),
+                     _fraction_box(*lib.controller_grid.box(p)), lib.m, lib.n, use_z3))
     return jobs
 
 
-def check_certificate(certificate: str | Path, library: str | Path, spec: str | Path,
-                      workers: int = 1, use_z3: bool = False) -> Report:
-    """Re-verify every claim of ``certificate`` exactly.  Raises ``InputProblem`` only for
-    inputs that cannot be read; every failed claim is reported, not raised.  ``use_z3``
-    also runs z3 on entries that carry a split-tree proof (a cross-check)."""
+def _lipschitz(jobs: list[Job], verdicts: list[EntryVerdict]) -> dict[int, Fraction]:
+    """Cell -> the largest verified Lipschitz bound of its networks."""
+    out: dict[int, Fraction] = {}
+    for job, verdict in zip(jobs, verdicts, strict=True):
+        if verdict.verified:
+            value = parse_rational(job[0]["lipschitz"])
+            out[verdict.q] = max(out.get(verdict.q, Fraction(0)), value)
+    return out
+
+
+def _checks(doc: dict[str, Any], lib: LibraryData, spec: SpecData | None) -> Iterator[Check]:
+    yield from _binding_checks(doc, lib)
+    if spec is not None:
+        yield from _spec_checks(lib, spec)
+    yield _coverage_check(doc, lib)
+
+
+def check_certificate(certificate: str | Path, library: str | Path,
+                      spec: str | Path | None = None, use_z3: bool = False,
+                      mapper: Mapper | None = None) -> Report:
+    """Re-verify every claim of ``certificate`` exactly.
+
+    Raises ``InputProblem`` only for inputs that do not have the documented form; every
+    failed claim is reported, not raised.  ``use_z3`` also runs z3 on entries that carry
+    a split-tree proof (a cross-check).  ``mapper(run_job, jobs)`` runs the entry jobs
+    (default: one after the other in this process) and must return their verdicts in
+    order.
+    """
     start = time.perf_counter()
     doc, cert_sha = read_certificate(Path(certificate))
-    lib, sp = read_library(Path(library)), read_spec(Path(spec))
-    checks = (*_global_checks(doc, lib, sp), _coverage_check(doc, lib))
-    jobs = _entry_jobs(doc, lib, use_z3)
-    if workers > 1 and len(jobs) > 1:
-        with ProcessPoolExecutor(max_workers=workers) as pool:
-            verdicts = list(pool.map(_job, jobs, chunksize=max(1, len(jobs) // (8 * workers))))
-    else:
-        verdicts = [_job(job) for job in jobs]
-    lipschitz: dict[int, Fraction] = {}
-    for entry, verdict in zip((j[0] for j in jobs), verdicts, strict=True):
-        if verdict.verified:
-            value = Fraction(*(int(v) for v in entry["lipschitz"].split("/")))
-            lipschitz[verdict.q] = max(lipschitz.get(verdict.q, Fraction(0)), value)
-    return Report(cert_sha, checks, tuple(verdicts), time.perf_counter() - start, lipschitz)
+    lib = read_library(Path(library))
+    sp = read_spec(Path(spec)) if spec is not None else None
+    checks = tuple(_checks(doc, lib, sp))
+    if not all(c.ok for c in checks[:2]):
+        return Report(cert_sha, checks, (), time.perf_counter() - start)
+    jobs = entry_jobs(doc, lib, use_z3)
+    verdicts = list((mapper or map)(run_job, jobs))
+    return Report(cert_sha, checks, tuple(verdicts), time.perf_counter() - start,
+                  _lipschitz(jobs, verdicts))

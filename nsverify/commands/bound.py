@@ -12,12 +12,13 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from nsverify.abstraction import build_mdp
+from nsverify.abstraction import build_mdp, require_rows_fit
 from nsverify.bounds import Constants, refinement_factor, theorem_constants
 from nsverify.checker.bounds import recompute_bound
 from nsverify.checker.inputs import read_spec
 from nsverify.commands.checker import verified_report
 from nsverify.errors import UsageError
+from nsverify.nn import load_library
 from nsverify.planning import dp_plan, initial_values, task_dfa
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
@@ -34,6 +35,12 @@ def _up(value: Fraction) -> float:
     return f if Fraction(f) >= value else math.nextafter(f, math.inf)
 
 
+def _down(value: Fraction) -> float:
+    """The largest float <= value (reported lower bounds and margins must stay below)."""
+    f = float(value)
+    return f if Fraction(f) <= value else math.nextafter(f, -math.inf)
+
+
 def _initial(task: Task, bound: Fraction, pairs: dict[int, list[int]]) -> list[dict[str, Any]]:
     """V̂_0 per initial cell with the DP restricted to the (q, P) pairs that have verified
     networks (the planner can only activate networks that exist)."""
@@ -48,9 +55,9 @@ def _initial_rows(task: Task, values: np.ndarray, bound: Fraction) -> list[dict[
     """Per initial cell: V̂_0, the guaranteed lower bound V̂_0 - bound, and its margin to p."""
     out = []
     for q, v in zip(task.x0.tolist(), values.tolist(), strict=True):
-        low = float(Fraction(v) - bound)
-        out.append({"q": int(q), "value": float(v), "lower_bound": low,
-                    "margin": low - task.probability})
+        low = Fraction(v) - bound
+        out.append({"q": int(q), "value": float(v), "lower_bound": _down(low),
+                    "margin": _down(low - Fraction(task.probability))})
     return out
 
 
@@ -104,9 +111,9 @@ def _plan_initial(task: Task, plan_path: str, public_key: str | None, spec: str,
 
     if public_key is None:
         raise UsageError("--plan needs --public-key to verify the plan's signature")
-    plan = verify_plan(read_envelope(plan_path), load_public_key(public_key), spec, library,
-                       certificate)
-    return _initial_rows(task, plan.start_values(task.x0), bound)
+    verified = verify_plan(read_envelope(plan_path), load_public_key(public_key), spec, library,
+                           certificate)
+    return _initial_rows(task, verified.plan.start_values(task.x0), bound)
 
 
 def run_bound(spec: str, library: str, certificate: str, plan: str | None,
@@ -115,6 +122,8 @@ def run_bound(spec: str, library: str, certificate: str, plan: str | None,
     if target is not None and not target > 0:
         raise UsageError(f"--target-epsilon must be positive, got {target}")
     task = load_task(spec)
+    require_rows_fit(task)
+    load_library(library, task.state_grid, task.controller_grid)
     report = verified_report(certificate, library, spec, workers)
     console = Console()
     if not report.verified:

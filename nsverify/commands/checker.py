@@ -2,23 +2,36 @@
 
 from __future__ import annotations
 
+import contextlib
+from typing import Any
+
 from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
 from nsverify.checker import InputProblem, Report, check_certificate
 from nsverify.errors import CertificateError, UsageError
+from nsverify.parallel import ordered_map
 
 __all__ = ["report_table", "run_check_certificate", "verified_report"]
 
 
-def verified_report(certificate: str, library: str, spec: str, workers: int,
+def _pool_map(workers: int) -> Any:
+    """A mapper for the checker's entry jobs: in order, over ``workers`` processes that
+    stop at once on Ctrl-C."""
+    def mapper(function: Any, jobs: list[Any]) -> list[Any]:
+        with contextlib.closing(ordered_map(function, jobs, workers)) as results:
+            return list(results)
+    return mapper
+
+
+def verified_report(certificate: str, library: str, spec: str | None, workers: int,
                     use_z3: bool = False) -> Report:
     """Run the checker; unreadable input becomes a CertificateError (exit status 2)."""
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
     try:
-        return check_certificate(certificate, library, spec, workers, use_z3)
+        return check_certificate(certificate, library, spec, use_z3, _pool_map(workers))
     except InputProblem as exc:
         raise CertificateError(str(exc)) from None
 
@@ -40,7 +53,7 @@ def report_table(report: Report) -> Table:
     return table
 
 
-def run_check_certificate(certificate: str, library: str, spec: str, workers: int,
+def run_check_certificate(certificate: str, library: str, spec: str | None, workers: int,
                           use_z3: bool = False) -> int:
     console = Console()
     report = verified_report(certificate, library, spec, workers, use_z3)

@@ -19,6 +19,7 @@ from rich.console import Console
 from rich.table import Table
 
 from nsverify.commands.dfa import dfa_table
+from nsverify.commands.paths import check_outputs, folder_output
 from nsverify.errors import SpecError
 from nsverify.logic import DFA, compile_dfa
 
@@ -93,6 +94,9 @@ def _pipeline(folder: Path, out: Path, console: Console) -> int:
     ]
     for argv in steps:
         console.rule(f"nsverify {' '.join(argv[:1])}")
+        if argv[0] == "keygen" and Path(key).is_file() and Path(f"{key}.pub").is_file():
+            console.print(f"reusing the key pair {key}, {key}.pub (keys are never replaced)")
+            continue
         code = main(argv)
         if code != 0:
             console.print(f"[red]demo step failed[/red]: nsverify {' '.join(argv)} -> {code}")
@@ -103,6 +107,7 @@ def _pipeline(folder: Path, out: Path, console: Console) -> int:
 
 def run_demo(specs: str | None, out: str = "nsverify-demo") -> int:
     folder = Path(specs) if specs else default_specs_dir()
+    check_outputs([], folder_output("--out", out))
     console = Console()
     rows = []
     for name, text, alphabet in load_formulas(folder / "formulas.toml"):

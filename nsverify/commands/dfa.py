@@ -9,9 +9,11 @@ from rich.console import Console
 from rich.table import Table
 
 from nsverify.artifacts import canonical_json, write_atomic
+from nsverify.commands.paths import check_outputs, file_output
 from nsverify.errors import UsageError
 from nsverify.logic import DFA, compile_dfa, full_alphabet, parse_cosafe
 from nsverify.logic.ast import propositions
+from nsverify.logic.dfa import MAX_FULL_PROPOSITIONS
 
 __all__ = ["dfa_table", "parse_letters", "run_dfa"]
 
@@ -38,6 +40,10 @@ def _alphabet(formula: str, props: str | None, letters: str | None) -> list[froz
     if props is None:
         return None
     names = [n.strip() for n in props.split(",") if n.strip()]
+    if len(names) > MAX_FULL_PROPOSITIONS:
+        raise UsageError(f"--props names {len(names)} propositions: their 2^{len(names)} "
+                         f"letters are too many (at most {MAX_FULL_PROPOSITIONS} propositions)",
+                         hint="pass the letters that matter with --letters '{} {a} ...'.")
     missing = sorted(propositions(parse_cosafe(formula)) - set(names))
     if missing:
         raise UsageError(f"--props {props!r} leaves out the formula's propositions {missing}",
@@ -72,6 +78,7 @@ def dfa_table(dfa: DFA) -> Table:
 
 def run_dfa(formula: str, *, json_out: bool, dot_out: bool, props: str | None,
             letters: str | None, output: str | None) -> int:
+    check_outputs([], file_output("-o", output))
     dfa = compile_dfa(formula, _alphabet(formula, props, letters))
     if json_out:
         text = canonical_json(dfa.to_dict()).decode("utf-8") + "\n"

@@ -1,17 +1,19 @@
 """``nsverify check-library``: certify (and optionally repair) every network of a library.
 
 Each finished entry is appended to ``CERT.partial`` (JSON lines, headed by the library
-and spec hashes and the options); a run interrupted for any reason resumes from it
-when started again with the same inputs, and the file is removed once the certificate
-is written.
+and spec hashes and the options; :mod:`nsverify.commands.checkpoint`); a run interrupted
+for any reason resumes from it when started again with the same inputs, and the file is
+removed once the certificate is written.  Ctrl-C stops the workers at once and prints
+how many entries are saved (exit status 130).
 """
 
 from __future__ import annotations
 
+import contextlib
 import json
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -20,8 +22,19 @@ from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
-from nsverify.errors import UsageError
+from nsverify import resources
+from nsverify.commands.checkpoint import Resumed, open_checkpoint
+from nsverify.commands.paths import (
+    LIBRARY_FILES,
+    check_outputs,
+    file_output,
+    folder_output,
+    library_input,
+    spec_inputs,
+)
+from nsverify.errors import Interrupted, UsageError
 from nsverify.nn import Library, load_library, save_library
+from nsverify.parallel import ordered_map
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 from nsverify.verify.certify import EntryResult, certify_entry, write_certificate
@@ -58,27 +71,38 @@ def _checkpoint_header(library: Library, task: Task, do_project: bool) -> dict[s
             "spec_sha256": task.sha256, "project": do_project}
 
 
-def _resume(path: Path, header: dict[str, Any], console: Console) -> dict[int, EntryResult]:
-    """Finished entries of an interrupted run with the same inputs (else start afresh)."""
-    if not path.exists():
-        return {}
-    lines = path.read_text("utf-8").splitlines()
-    try:
-        if not lines or json.loads(lines[0]) != header:
-            console.print(f"ignoring {path}: it belongs to other inputs")
-            return {}
-        done = {}
-        for line in lines[1:]:
-            row = json.loads(line)
-            w, b = row["new_weight"], row["new_bias"]
-            done[int(row["index"])] = EntryResult(
-                row["record"], None if w is None else np.array(w, dtype=np.float64),
-                None if b is None else np.array(b, dtype=np.float64), int(row["regions"]))
-    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-        console.print(f"ignoring the unreadable tail of {path}")
-        return done if "done" in locals() else {}
-    console.print(f"resuming: {len(done)} entries already done ({path})")
-    return done
+def _row_check(jobs: list[tuple[Any, ...]]) -> Callable[[Any], bool]:
+    """Accepts a checkpoint row that finishes one of ``jobs`` (right index, q and P)."""
+    def accept(row: Any) -> bool:
+        try:
+            index, record = row["index"], row["record"]
+            _result(row)  # the row converts, or this raises
+        except (KeyError, TypeError, ValueError):
+            return False
+        return (type(index) is int and 0 <= index < len(jobs) and isinstance(record, dict)
+                and (record.get("q"), record.get("P")) == jobs[index][2:4])
+    return accept
+
+
+def _result(row: dict[str, Any]) -> EntryResult:
+    w, b = row["new_weight"], row["new_bias"]
+    return EntryResult(row["record"], None if w is None else np.array(w, dtype=np.float64),
+                       None if b is None else np.array(b, dtype=np.float64),
+                       int(row["regions"]))
+
+
+def _resume(path: Path, header: dict[str, Any], jobs: list[tuple[Any, ...]],
+            console: Console) -> tuple[Resumed, dict[int, EntryResult]]:
+    """The open checkpoint and the entries an interrupted run with the same inputs finished."""
+    resumed = open_checkpoint(path, header, CHECKPOINT_FORMAT, _row_check(jobs))
+    if resumed.stale:
+        console.print(f"ignoring {path}: it belongs to other inputs")
+    if resumed.dropped:
+        console.print(f"dropped the unreadable tail of {path} ({resumed.dropped} bytes)")
+    done = {int(row["index"]): _result(row) for row in resumed.rows}
+    if done:
+        console.print(f"resuming: {len(done)} entries already done ({path})")
+    return resumed, done
 
 
 def _append(handle: Any, index: int, result: EntryResult) -> None:
@@ -91,30 +115,23 @@ def _append(handle: Any, index: int, result: EntryResult) -> None:
 
 def _run(jobs: list[tuple[Any, ...]], workers: int, console: Console, checkpoint: Path,
          header: dict[str, Any]) -> list[EntryResult]:
-    """Run all jobs, appending each result to ``checkpoint`` so an interrupted run resumes."""
-    done = _resume(checkpoint, header, console)
+    """Run all jobs, appending each result to ``checkpoint`` so an interrupted run resumes;
+    Ctrl-C stops the workers at once and says how many entries are saved."""
+    resumed, done = _resume(checkpoint, header, jobs, console)
     todo = [i for i in range(len(jobs)) if i not in done]
-    with open(checkpoint, "w" if not done else "a", encoding="utf-8") as handle, Progress(
+    with resumed.handle as handle, Progress(
             "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn(), console=console, transient=True) as bar:
-        if not done:
-            handle.write(json.dumps(header) + "\n")
+            TimeElapsedColumn(), console=console, transient=True) as bar, \
+            contextlib.closing(ordered_map(_job, [jobs[i] for i in todo], workers)) as outcomes:
         job = bar.add_task("networks", total=len(jobs), completed=len(done))
-        if workers <= 1:
-            outcomes: Any = (_job(jobs[i]) for i in todo)
-            pool = None
-        else:
-            pool = ProcessPoolExecutor(max_workers=workers)
-            outcomes = pool.map(_job, [jobs[i] for i in todo],
-                                chunksize=max(1, len(todo) // (8 * workers)))
         try:
             for i, result in zip(todo, outcomes, strict=True):
-                done[i] = result
                 _append(handle, i, result)
+                done[i] = result
                 bar.advance(job)
-        finally:
-            if pool is not None:
-                pool.shutdown(cancel_futures=True)
+        except KeyboardInterrupt:
+            raise Interrupted(f"interrupted; {len(done)} entries saved, re-run to resume") \
+                from None
     return [done[i] for i in range(len(jobs))]
 
 
@@ -162,19 +179,24 @@ def run_check_library(library_path: str, spec_path: str, do_project: bool, outpu
                          hint="the input library is never modified.")
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
+    cert = certificate or str(Path(output or library_path) / "certificate.json")
+    checkpoint = Path(f"{cert}.partial")
+    check_outputs([*library_input(library_path), *spec_inputs(spec_path)],
+                  [*folder_output("-o", output, LIBRARY_FILES if do_project else ()),
+                   *file_output("--certificate", cert),
+                   *file_output("--certificate (its checkpoint)", checkpoint)])
     console = Console()
     task = load_task(spec_path)
     library = load_library(library_path, task.state_grid, task.controller_grid)
     start = time.perf_counter()
-    cert = certificate or str(Path(output or library_path) / "certificate.json")
     if output:
         Path(output).mkdir(parents=True, exist_ok=True)
-    checkpoint = Path(f"{cert}.partial")
     results = _run(_jobs(task, library, do_project), workers, console, checkpoint,
                    _checkpoint_header(library, task, do_project))
     final = _repaired(library, results, task, output) if do_project and output else library
     options = {"project": do_project, "workers": workers}
-    write_certificate(cert, [r.record for r in results], final.sha256, task.sha256, options)
+    write_certificate(cert, [r.record for r in results], final.sha256, final.grids_sha256,
+                      options)
     checkpoint.unlink(missing_ok=True)
     seconds = time.perf_counter() - start
     console.print(_summary(results, seconds, cert))
@@ -184,6 +206,14 @@ def run_check_library(library_path: str, spec_path: str, do_project: bool, outpu
     return 0
 
 
+def _check_library_memory(task: Task, count: int, total: int, sizes: tuple[int, ...]) -> None:
+    sampling = 8 * total if count < total and 50 * count > total else 0  # numpy's permutation
+    resources.require(resources.library_bytes(count, sizes) + sampling,
+                      f"{task.path}: a random library of {count:,} networks "
+                      f"({'-'.join(map(str, sizes))}) on {task.state_grid.n_cells:,} cells x "
+                      f"{task.controller_grid.n_partitions:,} partitions",
+                      hint="pass --entries K for a library of K random (q, P) pairs, or use "
+                           "fewer cells, partitions or hidden neurons.")
 
 
 def run_random_library(spec_path: str, output: str, hidden: str, entries: int | None,
@@ -198,12 +228,17 @@ def run_random_library(spec_path: str, output: str, hidden: str, entries: int | 
         raise UsageError(f"--hidden {hidden!r} is not a comma-separated list of sizes") from None
     if not sizes or min(sizes) < 1:
         raise UsageError(f"--hidden {hidden!r}: sizes must be positive")
+    if entries is not None and entries < 1:
+        raise UsageError(f"--entries must be at least 1, got {entries}")
+    check_outputs(spec_inputs(spec_path), folder_output("-o", output, LIBRARY_FILES))
     task = load_task(spec_path)
     grid, ctrl = task.state_grid, task.controller_grid
+    total = grid.n_cells * ctrl.n_partitions
+    _check_library_memory(task, total if entries is None else min(entries, total), total,
+                          (task.n, *sizes, task.m))
     pairs = None
     if entries is not None:
         rng = np.random.default_rng(seed)
-        total = grid.n_cells * ctrl.n_partitions
         picked = rng.choice(total, size=min(entries, total), replace=False)
         pairs = sorted((int(r // ctrl.n_partitions), int(r % ctrl.n_partitions)) for r in picked)
     pairs_out, nets = random_library(grid, ctrl, sizes, pairs, seed)

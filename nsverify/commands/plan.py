@@ -11,10 +11,17 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from nsverify.abstraction import build_mdp
+from nsverify.abstraction import build_mdp, require_rows_fit
 from nsverify.artifacts import keygen, load_public_key, load_signer, sha256_hex
 from nsverify.bounds import theorem_constants
 from nsverify.commands.checker import verified_report
+from nsverify.commands.paths import (
+    check_outputs,
+    file_input,
+    file_output,
+    library_input,
+    spec_inputs,
+)
 from nsverify.errors import PlanError, UsageError
 from nsverify.nn import load_library
 from nsverify.planning import dp_plan, initial_values, task_dfa
@@ -38,8 +45,10 @@ def _stage(console: Console, timings: list[tuple[str, float]], name: str,
     return result
 
 
-def run_keygen(output: str) -> int:
-    private, public = keygen(output)
+def run_keygen(output: str, force: bool = False) -> int:
+    check_outputs([], [*file_output("-o", output, key=True),
+                       *file_output("-o (public key)", f"{output}.pub", key=True)], force)
+    private, public = keygen(output, overwrite=force)
     Console().print(f"private key {private} (mode 0600), public key {public}")
     return 0
 
@@ -75,9 +84,13 @@ def _plan_inputs(task: Task, pairs: dict[int, list[int]], console: Console,
 
 def run_plan(spec: str, library: str, certificate: str, key: str, output: str,
              workers: int) -> int:
+    check_outputs([*spec_inputs(spec), *library_input(library),
+                   *file_input("the certificate", certificate),
+                   *file_input("the private key", key)], file_output("-o", output))
     console = Console()
     timings: list[tuple[str, float]] = []
     task = load_task(spec)
+    require_rows_fit(task)
     lib = load_library(library, task.state_grid, task.controller_grid)
     signer = load_signer(key)
     verified = _stage(console, timings, "check certificate (exact)",
@@ -138,16 +151,14 @@ def run_verify_plan(plan_path: str, public_key: str, spec: str | None, library: 
     if recheck and not (spec and library and certificate):
         raise UsageError("--recheck needs --spec, --library and --certificate")
     try:
-        plan = verify_plan(envelope, key, spec, library, certificate)
-        extra = _recheck(plan, spec, library, certificate, workers) if recheck and spec and \
-            library and certificate else None
+        verified = verify_plan(envelope, key, spec, library, certificate)
+        extra = _recheck(verified.plan, spec, library, certificate, workers) if recheck and \
+            spec and library and certificate else None
     except PlanError as exc:
         console.print(f"REJECTED: {exc.message}", markup=False, highlight=False)
         return 1
-    checked = ["signature", "payload type", "format", "array hashes"] + [
-        f"{name} hash" for name, v in (("spec", spec), ("library", library),
-                                       ("certificate", certificate)) if v]
-    console.print(f"VERIFIED: {', '.join(checked)}" + (f"; {extra}" if extra else ""))
+    console.print(f"VERIFIED: {', '.join(verified.checked)}" + (f"; {extra}" if extra else ""),
+                  markup=False, highlight=False)
     return 0
 
 
@@ -155,16 +166,21 @@ def run_simulate(plan_path: str, library: str, spec: str, public_key: str, episo
                  seed: int, plot: str | None, value_plot: str | None) -> int:
     if episodes < 1:
         raise UsageError(f"--episodes must be at least 1, got {episodes}")
+    check_outputs([*file_input("the plan", plan_path), *library_input(library),
+                   *spec_inputs(spec), *file_input("the public key", public_key)],
+                  [*file_output("--plot", plot), *file_output("--value-plot", value_plot)])
     console = Console()
     task = load_task(spec)
     try:
-        plan = verify_plan(read_envelope(plan_path), load_public_key(public_key), spec, library)
+        verified = verify_plan(read_envelope(plan_path), load_public_key(public_key), spec,
+                               library)
     except PlanError as exc:
         console.print(f"refusing to run an unverified plan: {exc.message}", markup=False)
         return 1
-    runtime = ComposedPlanner(plan, load_library(library, task.state_grid,
-                                                 task.controller_grid), task.state_grid)
-    sim = simulate(task, plan, runtime, episodes, seed)
+    runtime = ComposedPlanner(verified, load_library(library, task.state_grid,
+                                                     task.controller_grid), task.state_grid)
+    plan = verified.plan
+    sim = simulate(task, runtime, episodes, seed)
     wins = int(sim.success.sum())
     low, high = clopper_pearson(wins, episodes)
     planned = plan.start_values(task.x0)

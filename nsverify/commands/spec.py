@@ -12,6 +12,7 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedCo
 from rich.table import Table
 
 from nsverify.abstraction import FiniteMDP, KernelOptions, build_mdp, save_mdp
+from nsverify.commands.paths import check_outputs, file_output, spec_inputs
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 
@@ -72,6 +73,7 @@ def _mdp_summary(task: Task, mdp: FiniteMDP, seconds: float, output: str | None)
 
 
 def run_abstract(path: str, output: str | None, truncation: float) -> int:
+    check_outputs(spec_inputs(path), file_output("-o", output))
     console = Console(stderr=False)
     task = load_task(path)
     _print_warnings(console, task)

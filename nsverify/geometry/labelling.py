@@ -1,12 +1,19 @@
 """Sound, polarity-aware labelling of grid cells, and the initial cells X0.
 
+Point-set semantics, exactly: a region is a union of *closed* boxes, and a cell is the
+*half-open* set of states that ``abs`` maps to it -- ``[e_i, e_{i+1})`` per axis, except
+the last cell of a non-periodic axis, which is closed (periodic coordinates are wrapped
+into ``[lower, upper)`` first, so there the last cell is half-open as well).
+
 A proposition that occurs only positively in the negation normal form of the formula
-labels a cell only if the cell lies inside its region (under-approximation: the robot
-is certainly there); one that occurs only negatively labels every cell whose interior
-meets the region (over-approximation: "not obstacle" is claimed only where certain).
-A proposition with both polarities needs every cell to be inside its region or
-interior-disjoint from it; a misaligned cell is a :class:`~nsverify.errors.SpecError`.
-Cell boundaries have measure zero under the Gaussian kernel, so the interior suffices.
+labels a cell only if the whole cell lies inside its region (under-approximation: the
+robot is certainly there); one that occurs only negatively labels every cell that
+meets the region in at least one point (over-approximation: "not obstacle" is claimed
+only where certain).  A box whose face lies on a cell's *upper* edge therefore meets
+the next cell, since the face points belong to it.  A proposition with both polarities
+needs every cell to be inside its region or disjoint from it; a misaligned cell is a
+:class:`~nsverify.errors.SpecError`.  The labelling holds for every point of every
+cell, faces and corners included, not only almost everywhere.
 """
 
 from __future__ import annotations
@@ -68,7 +75,10 @@ def _axis_masks(grid: StateGrid, box: Box) -> tuple[list[np.ndarray], list[np.nd
     for d, edges in enumerate(grid.edges):
         lo, hi = edges[:-1], edges[1:]
         inside.append((box.lower[d] <= lo) & (hi <= box.upper[d]))
-        meets.append((box.lower[d] < hi) & (box.upper[d] > lo))
+        meet = (box.lower[d] < hi) & (box.upper[d] >= lo)  # half-open [lo, hi)
+        if not grid.periodic[d]:  # the last cell of the axis is closed
+            meet[-1] = (box.lower[d] <= hi[-1]) & (box.upper[d] >= lo[-1])
+        meets.append(meet)
     return inside, meets
 
 
@@ -80,7 +90,8 @@ def _outer(masks: list[np.ndarray]) -> np.ndarray:
 
 
 def cells_meeting(grid: StateGrid, boxes: Sequence[Box]) -> np.ndarray:
-    """Boolean [N]: cells whose open interior meets the union of ``boxes``."""
+    """Boolean [N]: cells (half-open, as ``abs`` defines them) that meet the union of
+    ``boxes`` in at least one point."""
     result = np.zeros(grid.n_cells, dtype=bool)
     for box in boxes:
         result |= _outer(_axis_masks(grid, box)[1])

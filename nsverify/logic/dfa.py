@@ -78,8 +78,9 @@ class DFA:
 
     @functools.cached_property
     def state_labels(self) -> tuple[str, ...]:
-        """For each state, the formula it stands for (``true`` for the accepting state)."""
-        return tuple("true" if s in self.accepting or not state else show(state)
+        """For each state, the formula it stands for: ``true`` for the accepting state,
+        ``false`` for the rejecting sink (an empty disjunction)."""
+        return tuple("true" if s in self.accepting else "false" if not state else show(state)
                      for s, state in enumerate(self.states))
 
     @property

@@ -45,6 +45,13 @@ class Library:
     def sha256(self) -> str:
         return sha256_hex(canonical_json(self.manifest))
 
+    @property
+    def grids_sha256(self) -> str:
+        """sha256 of the canonical JSON of the two grids, as the manifest records them:
+        what a certificate binds besides the library (it proves nothing about a task)."""
+        return sha256_hex(canonical_json({key: self.manifest[key] for key in
+                                          ("state_grid", "controller_grid")}))
+
     def __len__(self) -> int:
         return len(self.manifest["entries"])
 
@@ -97,106 +104,41 @@ def save_library(folder: str | Path, state: StateGrid, ctrl: ControllerGrid,
     return load_library(out)
 
 
-def _read_manifest(folder: Path) -> dict[str, Any]:
-    path = folder / "manifest.json"
-    try:
-        manifest = json.loads(path.read_text("utf-8"))
-    except FileNotFoundError:
-        raise LibraryError(f"{folder} is not a library: {path.name} is missing",
-                           hint="a library folder holds manifest.json and "
-                                "weights.safetensors.") from None
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise LibraryError(f"{path}: cannot read it as JSON: {exc}") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != LIBRARY_FORMAT:
-        raise LibraryError(f"{path}: format is not {LIBRARY_FORMAT!r}")
-    for key in ("state_grid", "controller_grid", "architecture", "entries", "weights",
-                "weights_sha256"):
-        if key not in manifest:
-            raise LibraryError(f"{path}: the key {key!r} is missing")
-    return manifest
-
-
-def _read_tensors(folder: Path, manifest: dict[str, Any]) -> dict[str, np.ndarray]:
-    from safetensors.numpy import load
-
-    name = manifest["weights"]
-    if not isinstance(name, str) or Path(name).name != name:
-        raise LibraryError(f"{folder}: weights must name a file inside the folder, got {name!r}")
-    path = folder / name
-    try:
-        data = path.read_bytes()
-    except OSError as exc:
-        raise LibraryError(f"{path}: cannot read the weights: {exc.strerror}") from None
-    if sha256_hex(data) != manifest["weights_sha256"]:
-        raise LibraryError(f"{path}: sha256 {sha256_hex(data)} does not match the manifest's "
-                           f"{manifest['weights_sha256']}",
-                           hint="the weights were changed after the manifest was written.")
-    try:
-        return load(data)
-    except Exception as exc:
-        raise LibraryError(f"{path}: not a valid safetensors file: {exc}") from None
-
-
-def _check_shapes(folder: Path, manifest: dict[str, Any],
-                  tensors: dict[str, np.ndarray]) -> tuple[tuple[np.ndarray, ...], ...]:
-    arch = manifest["architecture"]
-    sizes = [arch["inputs"], *arch["hidden"], arch["outputs"]]
-    count = len(manifest["entries"])
-    weights, biases = [], []
-    for layer in range(len(sizes) - 1):
-        for kind, shape in (("weight", (count, sizes[layer + 1], sizes[layer])),
-                            ("bias", (count, sizes[layer + 1]))):
-            key = f"layers.{layer}.{kind}"
-            arr = tensors.get(key)
-            if arr is None or arr.shape != shape or arr.dtype != np.float64:
-                got = None if arr is None else f"{arr.dtype}{list(arr.shape)}"
-                raise LibraryError(f"{folder}: tensor {key} should be float64{list(shape)} "
-                                   f"(manifest architecture and entries), got {got}")
-            if not np.all(np.isfinite(arr)):
-                bad = int(np.argwhere(~np.isfinite(arr))[0][0])
-                raise LibraryError(f"{folder}: tensor {key} has NaN or infinite values "
-                                   f"(entry {bad})")
-            (weights if kind == "weight" else biases).append(arr)
-    if extra := sorted(set(tensors) - {f"layers.{i}.{k}" for i in range(len(sizes) - 1)
-                                       for k in ("weight", "bias")}):
-        raise LibraryError(f"{folder}: unexpected tensors {extra}")
-    return tuple(weights), tuple(biases)
-
-
-def _check_entries(folder: Path, manifest: dict[str, Any]) -> None:
-    state, ctrl = manifest["state_grid"], manifest["controller_grid"]
-    n_cells = int(np.prod(state["cells"]))
-    n_parts = int(np.prod([c for row in ctrl["cells"] for c in row]))
-    seen: set[tuple[int, int]] = set()
-    for i, e in enumerate(manifest["entries"]):
-        if not isinstance(e, dict) or type(e.get("q")) is not int or type(e.get("P")) is not int:
-            raise LibraryError(f"{folder}: entry {i} must be {{'q': int, 'P': int}}, got {e!r}")
-        q, p = e["q"], e["P"]
-        if not (0 <= q < n_cells and 0 <= p < n_parts):
-            raise LibraryError(f"{folder}: entry {i} (q={q}, P={p}) is outside the grids "
-                               f"({n_cells} cells, {n_parts} partitions)")
-        if (q, p) in seen:
-            raise LibraryError(f"{folder}: entry {i} duplicates (q={q}, P={p})")
-        seen.add((q, p))
-
-
 def load_library(folder: str | Path, state: StateGrid | None = None,
                  ctrl: ControllerGrid | None = None) -> Library:
-    """Load and verify a library; with grids given, require the library to use them."""
+    """Load a library, applying every structural rule of the format; with grids given,
+    require the library to use them.
+
+    The rules are applied by the trusted checker's own reader
+    (:func:`nsverify.checker.inputs.read_library`: strict JSON, exact key sets, integer
+    entries in range and unique, exactly the declared float64 tensors), so the producer
+    and the checker never disagree about what a library contains.
+    """
+    from nsverify.checker.inputs import InputProblem, read_library
+
     path = Path(folder)
     if not path.is_dir():
         raise LibraryError(f"{path} is not a folder", hint="pass the library folder.")
-    manifest = _read_manifest(path)
-    _check_entries(path, manifest)
-    weights, biases = _check_shapes(path, manifest, _read_tensors(path, manifest))
+    if not (path / "manifest.json").is_file():
+        raise LibraryError(f"{path} is not a library: manifest.json is missing",
+                           hint="a library folder holds manifest.json and "
+                                "weights.safetensors.")
+    try:
+        data = read_library(path)
+    except InputProblem as exc:
+        raise LibraryError(str(exc), hint="libraries are written by nsverify "
+                                          "(random-library, train, check-library --project, "
+                                          "import-library); see docs/formats.md.") from None
     if state is not None and ctrl is not None:
         expected = grids_record(state, ctrl)
         for key in ("state_grid", "controller_grid"):
-            if manifest[key] != expected[key]:
-                raise LibraryError(f"{path}: the library's {key} {manifest[key]} differs from "
-                                   f"the spec's {expected[key]}",
+            if data.manifest[key] != expected[key]:
+                raise LibraryError(f"{path}: the library's {key} {data.manifest[key]} differs "
+                                   f"from the spec's {expected[key]}",
                                    hint="use a library built for this spec's grids.")
-    return Library(manifest, weights, biases)
+    layers = range(len(data.hidden) + 1)
+    return Library(data.manifest, tuple(data.tensors[f"layers.{k}.weight"] for k in layers),
+                   tuple(data.tensors[f"layers.{k}.bias"] for k in layers))
 
 
 def random_library(state: StateGrid, ctrl: ControllerGrid, hidden: Sequence[int] = (6,),
@@ -205,8 +147,11 @@ def random_library(state: StateGrid, ctrl: ControllerGrid, hidden: Sequence[int]
     """Random networks for tests and benchmarks, one per entry (default: all (q, P)).
 
     Hidden layers get He-style weights with biases that put hyperplanes through the
-    cell; the output layer is random around the partition's centre, so most networks
-    violate their partition and some do not.
+    cell.  The output layer is random with a spread proportional to the partition's
+    own K' side lengths (so it is never identically 0, even for a K' range centred on
+    0), and its bias is the partition's centre b': the pieces' K' scatter around 0 by
+    about ``output_scale`` partition widths, so many networks leave their partition and
+    need the projection (``check-library --project``).
     """
     rng = np.random.default_rng(seed)
     pairs = list(entries) if entries is not None else [
@@ -216,13 +161,14 @@ def random_library(state: StateGrid, ctrl: ControllerGrid, hidden: Sequence[int]
     for q, p in pairs:
         center = state.center(q)[0]
         layers = []
-        for i in range(len(sizes) - 1):
+        for i in range(len(sizes) - 2):
             w = rng.normal(0, np.sqrt(2 / sizes[i]), (sizes[i + 1], sizes[i]))
             b = -w @ center + rng.normal(0, 0.3, sizes[i + 1]) if i == 0 else \
                 rng.normal(0, 0.3, sizes[i + 1])
             layers.append((w, b))
-        k = ctrl.center(p)[0]
-        w_out = rng.normal(0, output_scale, (ctrl.m, sizes[-2])) * np.abs(k[:, :-1]).mean()
-        layers[-1] = (w_out, k[:, -1] - w_out @ np.zeros(sizes[-2]))
+        lo, hi = ctrl.bounds(p)
+        spread = (hi - lo)[0, :, :-1].mean(axis=1) * output_scale / np.sqrt(sizes[-2])
+        w_out = rng.normal(0, 1, (ctrl.m, sizes[-2])) * spread[:, None]
+        layers.append((w_out, ctrl.center(p)[0][:, -1]))
         nets.append(ReluNetwork.from_layers(layers))
     return pairs, nets

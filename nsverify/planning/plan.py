@@ -1,14 +1,20 @@
 """Signed plans (DESIGN §8): build the payload, sign it, and verify it.
 
 ``verify_plan`` checks, in this order: the DSSE signature, the payload type, the payload
-format, every array's sha256, and then the spec, library and certificate hashes when
-those artifacts are given.  The first failure raises a PlanError naming the check.
+format (strict canonical JSON: the bytes must be exactly the canonical form of what they
+parse to, so no two readers can see different content under one signature), every
+array's sha256, and then the spec, library and certificate hashes when those artifacts
+are given.  With the spec it also re-derives, in the trusted checker, that every cell
+label the DP planned with is sound for the spec (:func:`nsverify.checker.labelling.
+label_problems`).  The first failure raises a PlanError naming the check.
+
+Only :func:`verify_plan` returns a :class:`VerifiedPlan`, and the runtime accepts
+nothing else, so no code path can run an unchecked plan.
 """
 
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -24,12 +30,13 @@ from nsverify.artifacts import (
     sign,
     write_atomic,
 )
+from nsverify.artifacts.strict import StrictError, loads_json
 from nsverify.errors import PlanError
 from nsverify.logic import DFA
 from nsverify.planning.dp import DPResult
 
-__all__ = ["PAYLOAD_TYPE", "PLAN_FORMAT", "Plan", "build_payload", "read_envelope",
-           "verify_plan", "write_plan"]
+__all__ = ["PAYLOAD_TYPE", "PLAN_FORMAT", "Plan", "VerifiedPlan", "build_payload",
+           "read_envelope", "verify_plan", "write_plan"]
 
 PAYLOAD_TYPE = "application/vnd.nsverify.plan+json"
 PLAN_FORMAT = "nsverify-plan/1"
@@ -84,26 +91,74 @@ def write_plan(path: str | Path, payload: bytes, signer: Any) -> None:
     write_atomic(path, canonical_json(sign(payload, PAYLOAD_TYPE, signer)))
 
 
-def read_envelope(path: str | Path) -> Any:
-    try:
-        return json.loads(Path(path).read_text("utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        from nsverify.errors import InputError
+def read_envelope(path: str | Path) -> dict[str, Any]:
+    """The DSSE envelope in a plan file, read strictly; its signature is not checked yet.
 
-        raise InputError(f"cannot read the plan {path}: {exc}") from None
+    Unusable input (unreadable, not strict JSON, not an envelope, too large for the
+    memory available) is an InputError; a well-formed envelope that fails to verify is
+    for :func:`verify_plan` to reject.
+    """
+    from nsverify.artifacts import read_limited
+    from nsverify.errors import InputError
+    from nsverify.resources import available_bytes
+
+    hint = "pass a plan written by nsverify plan (a DSSE envelope, JSON)."
+    try:
+        doc = loads_json(read_limited(path, available_bytes() // 8))
+    except OSError as exc:
+        raise InputError(f"cannot read the plan {path}: {exc.strerror}", hint=hint) from None
+    except ValueError as exc:
+        raise InputError(f"cannot read the plan {path}: {exc}", hint=hint) from None
+    fields = {"payload": str, "payloadType": str, "signatures": list}
+    if not isinstance(doc, dict) or any(not isinstance(doc.get(k), t) for k, t in fields.items()):
+        raise InputError(f"{path} is not a plan: a plan is a DSSE envelope, a JSON object with "
+                         "the strings payload and payloadType and the list signatures",
+                         hint=hint)
+    return doc
 
 
 def _payload_doc(payload: bytes) -> dict[str, Any]:
     try:
-        doc = json.loads(payload.decode("utf-8"))
-    except (UnicodeDecodeError, json.JSONDecodeError):
-        raise PlanError("payload check failed: the signed payload is not JSON") from None
+        doc = loads_json(payload)
+    except StrictError as exc:
+        raise PlanError(f"payload check failed: the signed payload is not strict JSON "
+                        f"({exc})") from None
     if not isinstance(doc, dict) or doc.get("format") != PLAN_FORMAT:
         raise PlanError(f"payload check failed: format is not {PLAN_FORMAT!r}")
+    if canonical_json(doc) != payload:
+        raise PlanError("payload check failed: the signed payload is not in canonical JSON "
+                        "form")
     return doc
 
 
+_PLAN_KEYS = {"format", "spec_sha256", "library_sha256", "certificate_sha256", "dfa", "labels",
+              "horizon", "policy", "values", "bound", "producer"}
+
+
+def _check_structure(plan: Plan) -> None:
+    """Every index the runtime will follow is in range."""
+    n, z = plan.values.shape
+    letters = len(plan.letters)
+    if plan.policy.shape != (plan.horizon, n, z) or plan.labels.shape != (n,):
+        raise PlanError("payload check failed: policy, values and labels shapes disagree")
+    if plan.delta.shape != (z, letters) or not np.all((plan.delta >= 0) & (plan.delta < z)):
+        raise PlanError(f"payload check failed: the DFA's delta is not a {z} x {letters} table "
+                        "of states")
+    if not (0 <= plan.initial < z and all(0 <= s < z for s in plan.accepting)):
+        raise PlanError("payload check failed: the DFA's initial or accepting states are out "
+                        "of range")
+    if n and not (plan.labels.min() >= 0 and plan.labels.max() < letters):
+        raise PlanError("payload check failed: a cell label is not a letter index")
+    if plan.policy.size and plan.policy.min() < -1:
+        raise PlanError("payload check failed: a policy entry is below -1")
+    if not np.all((plan.values >= 0) & (plan.values <= 1)):
+        raise PlanError("payload check failed: a value lies outside [0, 1]")
+
+
 def _plan(doc: dict[str, Any]) -> Plan:
+    if set(doc) != _PLAN_KEYS:
+        raise PlanError(f"payload check failed: the keys {sorted(set(doc) ^ _PLAN_KEYS)} are "
+                        "missing or unknown")
     try:
         dfa = doc["dfa"]
         plan = Plan(
@@ -115,9 +170,9 @@ def _plan(doc: dict[str, Any]) -> Plan:
             decode_array(doc["values"], "values"), dict(doc.get("bound") or {}))
     except (KeyError, TypeError, ValueError) as exc:
         raise PlanError(f"payload check failed: missing or malformed field ({exc})") from None
-    n, z = plan.values.shape
-    if plan.policy.shape != (plan.horizon, n, z) or plan.labels.shape != (n,):
-        raise PlanError("payload check failed: policy, values and labels shapes disagree")
+    if plan.values.ndim != 2 or plan.horizon < 1:
+        raise PlanError("payload check failed: values must be [N, Z] and the horizon >= 1")
+    _check_structure(plan)
     return plan
 
 
@@ -135,10 +190,50 @@ def _hash_checks(plan: Plan, spec: str | Path | None, library: str | Path | None
                         "certificate")
 
 
+def _label_check(plan: Plan, spec: str | Path) -> None:
+    """The trusted checker re-derives that every label of the plan is sound for the spec."""
+    from nsverify.checker.inputs import InputProblem, read_spec
+    from nsverify.checker.labelling import label_problems
+
+    try:
+        data = read_spec(Path(spec))
+    except InputProblem as exc:
+        raise PlanError(f"label check failed: {exc}") from None
+    problems = label_problems(data.state_grid, data.formula, data.propositions,
+                              [sorted(letter) for letter in plan.letters], plan.labels)
+    if problems:
+        raise PlanError(f"label check failed: {'; '.join(problems[:3])}")
+
+
+_TOKEN = object()
+
+
+@dataclass(frozen=True, eq=False)
+class VerifiedPlan:
+    """A plan whose signature, format and hashes verified; only :func:`verify_plan`
+    makes one, and the runtime accepts nothing else.  ``checked`` lists what was
+    verified (e.g. the spec hash and the labels only when a spec was given)."""
+
+    plan: Plan
+    checked: tuple[str, ...]
+    token: object = field(repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if self.token is not _TOKEN:
+            raise PlanError("a VerifiedPlan comes only from verify_plan, which checks the "
+                            "signature and the hashes first")
+
+
 def verify_plan(envelope: Any, public_key: Any, spec: str | Path | None = None,
                 library: str | Path | None = None,
-                certificate: str | Path | None = None) -> Plan:
-    """Verify a plan envelope; return its content or raise PlanError."""
+                certificate: str | Path | None = None) -> VerifiedPlan:
+    """Verify a plan envelope; return it as a :class:`VerifiedPlan` or raise PlanError."""
     plan = _plan(_payload_doc(open_envelope(envelope, public_key, PAYLOAD_TYPE)))
     _hash_checks(plan, spec, library, certificate)
-    return plan
+    if spec is not None:
+        _label_check(plan, spec)
+    checked = ("signature", "payload type", "format", "array hashes", *(
+        name for name, given in (("spec hash", spec), ("cell labels", spec),
+                                 ("library hash", library), ("certificate hash", certificate))
+        if given is not None))
+    return VerifiedPlan(plan, checked, _TOKEN)

@@ -3,7 +3,8 @@
 From state x and DFA state s at step k: ``q = abs(x)``, ``P* = Γ̂_k(q, s)``,
 ``u = NN_(q,P*)(x)``; after the move, ``s ← δ(s, L̂(abs(x')))``.  The DFA is tracked with
 the plan's sound cell labels -- exactly the labels the DP planned with.  Only a
-*verified* plan can be loaded (use :func:`nsverify.planning.plan.verify_plan`).
+:class:`~nsverify.planning.plan.VerifiedPlan` can be loaded, and only
+:func:`nsverify.planning.plan.verify_plan` makes one.
 """
 
 from __future__ import annotations
@@ -15,24 +16,31 @@ import numpy as np
 from nsverify.errors import PlanError
 from nsverify.geometry import StateGrid
 from nsverify.nn import Library, ReluNetwork
-from nsverify.planning.plan import Plan
+from nsverify.planning.plan import Plan, VerifiedPlan
 
 __all__ = ["ComposedPlanner"]
 
 
 @dataclass
 class ComposedPlanner:
-    plan: Plan
+    verified: VerifiedPlan
     library: Library
     grid: StateGrid
     _index: dict[tuple[int, int], int] = field(default_factory=dict)
     _nets: dict[int, ReluNetwork] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
+        if not isinstance(self.verified, VerifiedPlan):
+            raise PlanError("the runtime runs only verified plans: pass the result of "
+                            "verify_plan, not a plan object")
         if self.library.sha256 != self.plan.library_sha256:
             raise PlanError("library hash check failed: the runtime library is not the "
                             "plan's library")
         self._index = self.library.index()
+
+    @property
+    def plan(self) -> Plan:
+        return self.verified.plan
 
     def accepting(self, s: np.ndarray) -> np.ndarray:
         return np.isin(s, list(self.plan.accepting))

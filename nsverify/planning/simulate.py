@@ -48,8 +48,9 @@ def true_letters(task: Task, x: np.ndarray, props: tuple[str, ...]) -> np.ndarra
     return mask
 
 
-def simulate(task: Task, plan: Plan, runtime: ComposedPlanner, episodes: int,
-             seed: int) -> Simulation:
+def simulate(task: Task, runtime: ComposedPlanner, episodes: int, seed: int) -> Simulation:
+    """``episodes`` closed-loop runs of the true kernel under the runtime's verified plan."""
+    plan = runtime.plan
     rng = np.random.default_rng(seed)
     grid, n = task.state_grid, task.n
     mean = mean_function(task)

@@ -1,6 +1,7 @@
 """Task specs: TOML files (DESIGN.md section 3) loaded into frozen, validated data."""
 
 from nsverify.spec.load import load_task, loads_task
-from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task
+from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task, TrainingConfig
 
-__all__ = ["BUILTIN_MODELS", "Dynamics", "GPConfig", "Task", "load_task", "loads_task"]
+__all__ = ["BUILTIN_MODELS", "Dynamics", "GPConfig", "Task", "TrainingConfig", "load_task",
+           "loads_task"]

@@ -1,25 +1,31 @@
 """Loading and validating TOML task specs.
 
 Every problem is a :class:`~nsverify.errors.SpecError` whose message names the file, the
-key (as a dotted path such as ``[state_space].cells[2]``) and the bad value.
+key (as a dotted path such as ``[state_space].cells[2]``) and the bad value.  The TOML
+is read strictly (:mod:`nsverify.artifacts.strict`: no NaN or infinities, no nesting
+deeper than 200 levels), and grids whose labelling could not fit in memory are refused
+before any array is allocated (:mod:`nsverify.resources`).
 """
 
 from __future__ import annotations
 
 import math
-import tomllib
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from nsverify.artifacts import sha256_hex
+from nsverify import resources
+from nsverify.artifacts import read_limited, sha256_hex
+from nsverify.artifacts.strict import StrictError, loads_toml
 from nsverify.errors import FormulaError, SpecError
 from nsverify.geometry import Box, ControllerGrid, StateGrid, initial_cells, label_cells
 from nsverify.logic import ast, parse_cosafe
-from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task
+from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task, TrainingConfig
 
-__all__ = ["load_task", "loads_task"]
+__all__ = ["SPEC_LIMIT", "load_task", "loads_task"]
+
+SPEC_LIMIT = 1 << 26  # bytes (64 MiB): a spec is a few KiB of TOML
 
 _TOP = {"name", "state_space", "controller_space", "dynamics", "propositions", "task"}
 _BUILTIN_PARAMS = {"dubins": {"v", "dt"}, "integrator": {"B"}, "unicycle2d": {"dt"}}
@@ -264,15 +270,13 @@ def _task_table(w: _Where, raw: Any, grid: StateGrid) -> dict[str, Any]:
 def loads_task(text: str, path: str = "<spec>", data: bytes | None = None) -> Task:
     """Load a task from TOML text; ``path`` names the file in messages."""
     w = _Where(path)
-    try:
-        raw = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise SpecError(f"{path}: not valid TOML: {exc}") from None
-    w.table(raw, "the spec", _TOP, _TOP)
+    raw = _toml(path, data if data is not None else text.encode("utf-8"))
+    w.table(raw, "the spec", _TOP | {"training"}, _TOP)
     if not isinstance(raw["name"], str) or not raw["name"]:
         raise w.error("name", f"must be a non-empty string, got {raw['name']!r}")
     grid = _state_grid(w, raw["state_space"])
     controllers = _controller_grid(w, raw["controller_space"], grid.n)
+    _check_memory(path, grid, controllers, raw["propositions"])
     folder = Path(path).parent if path != "<spec>" else Path.cwd()
     dynamics = _dynamics(w, raw["dynamics"], grid.n, controllers.m, folder)
     _probe_model(w, dynamics, grid, controllers)
@@ -292,7 +296,70 @@ def loads_task(text: str, path: str = "<spec>", data: bytes | None = None) -> Ta
         formula=text_formula, horizon=task["horizon"], initial=task["initial"],
         probability=task["probability"], labelling=labelling, x0=np.asarray(x0),
         warnings=tuple(warnings),
+        training=_training(w, raw.get("training", {}), grid, controllers),
     )
+
+
+def _toml(path: str, data: bytes) -> dict[str, Any]:
+    """The TOML document, read strictly; every refusal names the file."""
+    hint = "a spec is a TOML file of the form of specs/*.toml (DESIGN.md section 3)."
+    try:
+        return loads_toml(data)
+    except StrictError as exc:
+        raise SpecError(f"{path}: {exc}", hint=hint) from None
+    except ValueError as exc:  # tomllib's own limits, e.g. integers of over 4300 digits
+        reason = str(exc).split(";")[0]  # (drop Python's advice to raise the limit)
+        raise SpecError(f"{path}: not a usable TOML document: {reason}", hint=hint) from None
+
+
+def _check_memory(path: str, grid: StateGrid, ctrl: ControllerGrid, props: Any) -> None:
+    count = len(props) if isinstance(props, dict) else 0
+    need = resources.labelling_bytes(grid.cells, ctrl.flat_cells, count)
+    resources.require(need, f"{path}: labelling the {math.prod(grid.cells):,} cells of "
+                            f"[state_space].cells = {list(grid.cells)}",
+                      hint="use fewer cells in [state_space].cells (or a machine with "
+                           "more memory).", error=SpecError)
+
+
+def _training(w: _Where, raw: Any, grid: StateGrid, ctrl: ControllerGrid) -> TrainingConfig:
+    """The optional ``[training]`` table; a user cost is loaded and evaluated once here."""
+    key = "[training]"
+    t = w.table(raw, key, {"hidden", "episodes", "steps", "w1", "w2", "cost", "max_iter",
+                           "seed"}, set())
+    default = TrainingConfig()
+    hidden = t.get("hidden", list(default.hidden))
+    if not isinstance(hidden, list) or not hidden:
+        raise w.error(f"{key}.hidden", f"must be a non-empty list of layer widths, got {hidden!r}")
+    widths = tuple(w.integer(v, f"{key}.hidden[{i}]", 1) for i, v in enumerate(hidden))
+    counts = {name: w.integer(t.get(name, getattr(default, name)), f"{key}.{name}", low)
+              for name, low in (("episodes", 1), ("steps", 1), ("max_iter", 1), ("seed", 0))}
+    if counts["episodes"] < counts["max_iter"]:
+        raise w.error(f"{key}.episodes", f"= {counts['episodes']} is below max_iter = "
+                                         f"{counts['max_iter']}",
+                      hint="every PPO / projection round of Alg. 1 needs at least one episode.")
+    weights = {name: w.number(t.get(name, getattr(default, name)), f"{key}.{name}")
+               for name in ("w1", "w2")}
+    for name, value in weights.items():
+        if value < 0:
+            raise w.error(f"{key}.{name}", f"must be non-negative, got {value}")
+    cost = t.get("cost", default.cost)
+    if not isinstance(cost, str):
+        raise w.error(f"{key}.cost", f"must be a string, got {cost!r}")
+    _probe_cost(w, cost, grid, ctrl)
+    return TrainingConfig(widths, counts["episodes"], counts["steps"], weights["w1"],
+                          weights["w2"], cost, counts["max_iter"], counts["seed"])
+
+
+def _probe_cost(w: _Where, cost: str, grid: StateGrid, ctrl: ControllerGrid) -> None:
+    """Load the cost and evaluate it once, so that a broken user cost fails here."""
+    from nsverify.geometry import kappa
+    from nsverify.training.cost import build_cost
+
+    try:
+        z = grid.center(0)
+        build_cost(cost)(z, kappa(z, ctrl.center(0)))
+    except SpecError as err:
+        raise SpecError(f"{w.path}: {err.message}", hint=err.hint) from None
 
 
 def _horizon_warning(path: str, formula: ast.Formula, horizon: int) -> list[str]:
@@ -307,10 +374,13 @@ def load_task(path: str | Path) -> Task:
     """Load and validate the task spec at ``path``."""
     p = Path(path)
     try:
-        data = p.read_bytes()
+        data = read_limited(p, SPEC_LIMIT)
     except OSError as exc:
         raise SpecError(f"cannot read the spec {p}: {exc.strerror}",
                         hint="check the path; specs are TOML files (see specs/).") from None
+    except ValueError as exc:
+        raise SpecError(f"cannot read the spec {p}: {exc}",
+                        hint="a spec is a small TOML file (see specs/).") from None
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:

@@ -10,7 +10,7 @@ import numpy as np
 
 from nsverify.geometry import Box, ControllerGrid, Labelling, StateGrid
 
-__all__ = ["BUILTIN_MODELS", "Dynamics", "GPConfig", "Task"]
+__all__ = ["BUILTIN_MODELS", "Dynamics", "GPConfig", "Task", "TrainingConfig"]
 
 BUILTIN_MODELS = ("dubins", "integrator", "unicycle2d")
 
@@ -36,6 +36,24 @@ class Dynamics:
         return dict(self.params).get(name, default)
 
 
+@dataclass(frozen=True)
+class TrainingConfig:
+    """The optional ``[training]`` table (Alg. 1-2); the defaults are DESIGN §3's.
+
+    Rewards are ``r(x, u) = -w1 c(x, u) - w2 ||u - κ(x)||`` with ``κ(x) = ct(P) [x; 1]``;
+    ``cost`` is ``"energy"`` (``c = ||u||²``) or ``"package.module:function"``.
+    """
+
+    hidden: tuple[int, ...] = (6,)
+    episodes: int = 800
+    steps: int = 1
+    w1: float = 1.0
+    w2: float = 1.0
+    cost: str = "energy"
+    max_iter: int = 10
+    seed: int = 0
+
+
 @dataclass(frozen=True, eq=False)
 class Task:
     """A loaded, validated task; ``labelling`` and ``x0`` are derived at load time."""
@@ -54,6 +72,7 @@ class Task:
     labelling: Labelling
     x0: np.ndarray
     warnings: tuple[str, ...] = ()
+    training: TrainingConfig = TrainingConfig()
 
     @property
     def n(self) -> int:

@@ -27,6 +27,7 @@ import numpy as np
 
 from nsverify import __version__
 from nsverify.artifacts import canonical_json, write_atomic
+from nsverify.artifacts.strict import MAX_DEPTH
 from nsverify.nn.network import ReluNetwork
 from nsverify.verify.exact import Matrix, exact_K
 from nsverify.verify.projection import MARGINS, LPStatus, project
@@ -34,7 +35,7 @@ from nsverify.verify.proof import build_proof
 from nsverify.verify.regions import Region, enumerate_regions
 
 __all__ = ["CERTIFICATE_FORMAT", "EntryResult", "certificate_bytes", "certify_entry",
-           "exact_K", "rational", "write_certificate"]
+           "exact_K", "projector", "rational", "write_certificate"]
 
 CERTIFICATE_FORMAT = "nsverify-certificate/1"
 
@@ -116,13 +117,18 @@ def _entry(q: int, p: int, status: str, records: list[dict[str, Any]], ks: Seque
 
 
 def certify_entry(net: ReluNetwork, q: int, p: int, q_lower: np.ndarray, q_upper: np.ndarray,
-                  p_lower: np.ndarray, p_upper: np.ndarray, do_project: bool) -> EntryResult:
+                  p_lower: np.ndarray, p_upper: np.ndarray, do_project: bool,
+                  projection: str = "lp") -> EntryResult:
     """Enumerate, check exactly, and (optionally) project one library entry; certified
-    entries carry a split-tree completeness proof when one can be built."""
+    entries carry a split-tree completeness proof when one can be built.  ``projection``
+    picks the backend that proposes the new output layer: ``"lp"`` (Prop. 2, HiGHS) or
+    ``"qp"`` (Euclidean, cvxpy + Clarabel); the exact check is the same."""
     tree: dict[str, Any] = {}
     regions = enumerate_regions(net, q_lower, q_upper, tree)
-    result = _certify(net, q, p, regions, q_lower, q_upper, p_lower, p_upper, do_project)
-    if result.record["status"] in ("certified", "projected-and-certified"):
+    result = _certify(net, q, p, regions, q_lower, q_upper, p_lower, p_upper, do_project,
+                      projection)
+    if result.record["status"] in ("certified", "projected-and-certified") and \
+            2 * sum(net.hidden) + 8 <= MAX_DEPTH:  # the proof must stay readable JSON
         proof = build_proof(net, tree, q_lower, q_upper)
         if proof is not None and _proof_checks(net, proof, q_lower, q_upper, regions):
             result.record["proof"] = proof
@@ -147,13 +153,13 @@ def _proof_checks(net: ReluNetwork, proof: dict[str, Any], q_lower: np.ndarray,
 
 def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lower: np.ndarray,
              q_upper: np.ndarray, p_lower: np.ndarray, p_upper: np.ndarray,
-             do_project: bool) -> EntryResult:
+             do_project: bool, projection: str = "lp") -> EntryResult:
     lo, hi = _exact(p_lower), _exact(p_upper)
     if do_project and _clearly_outside([r.K for r in regions], p_lower, p_upper):
         gaps = [float(np.max(np.maximum(p_lower - r.K, r.K - p_upper))) for r in regions]
         why = (f"{sum(g > 0 for g in gaps)} region(s) outside P by up to {max(gaps):.3e} "
                "(max norm, float)")
-        return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why)
+        return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why, projection)
     records, ks = _region_records(net, regions)
     worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
     if worst == 0:
@@ -164,7 +170,7 @@ def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lowe
     if not do_project:
         return EntryResult(_entry(q, p, "violates", records, ks, net.inputs, None, why),
                            regions=len(regions))
-    return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why)
+    return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why, projection)
 
 
 def _violated_weights(regions: Sequence[Region], ks: Sequence[Matrix], lo: Matrix,
@@ -193,23 +199,36 @@ def _pinned_plan(weight: np.ndarray, regions: Sequence[Region], ks: Sequence[Mat
     return plan
 
 
+def projector(name: str) -> Any:
+    """The projection backend ``"lp"`` or ``"qp"`` (same signature as ``project``)."""
+    if name == "qp":
+        from nsverify.verify.projection_qp import project_qp
+
+        return project_qp
+    if name != "lp":
+        raise ValueError(f"unknown projection backend {name!r} (use 'lp' or 'qp')")
+    return project
+
+
 def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matrix,
-              p_lower: np.ndarray, p_upper: np.ndarray) -> tuple[Any, list[Matrix], str | None]:
+              p_lower: np.ndarray, p_upper: np.ndarray,
+              projection: str = "lp") -> tuple[Any, list[Matrix], str | None]:
     """Margins in turn, then the closed box with more and more weights pinned to 0.
 
     Returns the projection (None if none passes), the exact K of a passing one, and the
     last failure."""
+    solve = projector(projection)
     plan: list[tuple[float, set[tuple[int, int]]]] = [(m, set()) for m in MARGINS]
     last = None
     while plan:
         margin, zero = plan.pop(0)
-        proj = project(net, regions, p_lower, p_upper, margin, sorted(zero))
+        proj = solve(net, regions, p_lower, p_upper, margin, sorted(zero))
         if proj.status is LPStatus.INFEASIBLE:
             if margin == 0 and not zero:
                 return proj, [], None
             continue
         if proj.status is not LPStatus.OPTIMAL or proj.weight is None or proj.bias is None:
-            last = f"projection LP status {proj.status.value} (margin {margin})"
+            last = f"projection {projection} status {proj.status.value} (margin {margin})"
             continue
         fixed = net.with_output_layer(proj.weight, proj.bias)
         floats = [proj.weight @ np.hstack([r.hidden_A, r.hidden_c[:, None]])
@@ -230,9 +249,10 @@ def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matri
 
 
 def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], lo: Matrix,
-               hi: Matrix, p_lower: np.ndarray, p_upper: np.ndarray, why: str) -> EntryResult:
+               hi: Matrix, p_lower: np.ndarray, p_upper: np.ndarray, why: str,
+               projection: str = "lp") -> EntryResult:
     n = net.inputs
-    proj, fixed_ks, failure = _attempts(net, regions, lo, hi, p_lower, p_upper)
+    proj, fixed_ks, failure = _attempts(net, regions, lo, hi, p_lower, p_upper, projection)
     if proj is not None and proj.status is LPStatus.INFEASIBLE:
         records, ks = _region_records(net, regions)
         return EntryResult(_entry(q, p, "infeasible", records, ks, n, None,
@@ -247,10 +267,11 @@ def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], lo: 
                               why), proj.weight, proj.bias, len(regions))
 
 
-def certificate_bytes(entries: Iterable[dict[str, Any]], library_sha256: str, spec_sha256: str,
-                      options: dict[str, Any]) -> bytes:
+def certificate_bytes(entries: Iterable[dict[str, Any]], library_sha256: str,
+                      grids_sha256: str, options: dict[str, Any]) -> bytes:
+    """The canonical certificate: it binds the library and its grids, never a task."""
     doc = {"format": CERTIFICATE_FORMAT, "library_sha256": library_sha256,
-           "spec_sha256": spec_sha256,
+           "grids_sha256": grids_sha256,
            "producer": {"version": __version__, "options": options,
                         "solver": "scipy.optimize.linprog (HiGHS)"},
            "entries": sorted(entries, key=lambda e: (e["q"], e["P"]))}
@@ -258,5 +279,5 @@ def certificate_bytes(entries: Iterable[dict[str, Any]], library_sha256: str, sp
 
 
 def write_certificate(path: str, entries: Iterable[dict[str, Any]], library_sha256: str,
-                      spec_sha256: str, options: dict[str, Any]) -> None:
-    write_atomic(path, certificate_bytes(entries, library_sha256, spec_sha256, options))
+                      grids_sha256: str, options: dict[str, Any]) -> None:
+    write_atomic(path, certificate_bytes(entries, library_sha256, grids_sha256, options))

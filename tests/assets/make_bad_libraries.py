@@ -53,37 +53,64 @@ def main() -> None:
     cases[f] = "manifest.json is missing"
     f = _base("missing_weights")
     (f / "weights.safetensors").unlink()
-    cases[f] = "cannot read the weights"
+    cases[f] = "cannot read the library weights"
     f = _base("hash_mismatch")
     data = bytearray((f / "weights.safetensors").read_bytes())
     data[-1] ^= 1
     (f / "weights.safetensors").write_bytes(bytes(data))
-    cases[f] = "does not match the manifest's"
+    cases[f] = "does not match the manifest's weights_sha256"
     f = _base("shape_mismatch")
     _rewrite_manifest(f, lambda m: m["architecture"].update(hidden=[4]))
-    cases[f] = "tensor layers.0.weight should be float64[12, 4, 2]"
+    cases[f] = "tensor layers.0.weight has shape [12, 3, 2], the manifest's architecture"
     f = _base("nan_weights")
     _rewrite_weights(f, lambda t: t["layers.1.weight"].__setitem__((5, 0, 1), np.nan))
-    cases[f] = "tensor layers.1.weight has NaN or infinite values (entry 5)"
+    cases[f] = "tensor layers.1.weight holds NaN or infinite values (entry 5)"
     f = _base("entry_outside")
     _rewrite_manifest(f, lambda m: m["entries"][3].update(q=6))
-    cases[f] = "entry 3 (q=6, P=1) is outside the grids (6 cells, 2 partitions)"
+    cases[f] = "entries[3].q: = 6 is outside [0, 6)"
     f = _base("duplicate_entries")
     _rewrite_manifest(f, lambda m: m["entries"][4].update(q=0, P=0))
-    cases[f] = "entry 4 duplicates (q=0, P=0)"
+    cases[f] = "entries[4]: duplicates (q=0, P=0)"
     f = _base("bad_json")
     (f / "manifest.json").write_text("{not json")
-    cases[f] = "cannot read it as JSON"
+    cases[f] = "as JSON: not valid JSON"
     f = _base("wrong_format")
     _rewrite_manifest(f, lambda m: m.update(format="other/1"))
-    cases[f] = "format is not 'nsverify-library/1'"
+    cases[f] = "is not an nsverify-library/1 manifest"
     f = _base("float32_weights")
     _rewrite_weights(
         f, lambda t: t.update({"layers.0.bias": t["layers.0.bias"].astype(np.float32)}))
-    cases[f] = "tensor layers.0.bias should be float64[12, 3]"
+    cases[f] = "tensor layers.0.bias has dtype 'F32'"
     f = _base("extra_tensor")
     _rewrite_weights(f, lambda t: t.update({"layers.9.weight": np.zeros((12, 1, 1))}))
-    cases[f] = "unexpected tensors ['layers.9.weight']"
+    cases[f] = "unexpected ['layers.9.weight']"
+    f = _base("extra_layer")  # a third layer beyond the declared architecture
+    _rewrite_weights(f, lambda t: t.update({"layers.2.weight": np.zeros((12, 2, 2)),
+                                            "layers.2.bias": np.zeros((12, 2))}))
+    cases[f] = "unexpected ['layers.2.bias', 'layers.2.weight']"
+    f = _base("hidden_longer_than_tensors")
+    _rewrite_manifest(f, lambda m: m["architecture"].update(hidden=[3, 3]))
+    cases[f] = "missing ['layers.2.bias', 'layers.2.weight']"
+    for name, value in (("q_string", "zero"), ("q_float", 0.0), ("q_bool", True),
+                        ("q_list", [0])):
+        f = _base(name)
+        _rewrite_manifest(f, lambda m, v=value: m["entries"][0].update(q=v))  # type: ignore[misc]
+        cases[f] = "entries[0].q: must be a JSON integer"
+    f = _base("duplicate_json_key")
+    text = (f / "manifest.json").read_text()
+    (f / "manifest.json").write_text(text.replace('"entries": [', '"entries": [], "entries": [', 1))
+    cases[f] = "duplicate key 'entries'"
+    f = _base("nested_json")
+    (f / "manifest.json").write_text("[" * 100000 + "]" * 100000)
+    cases[f] = "nested deeper than 800 levels"
+    f = _base("trailing_weight_bytes")
+    (f / "weights.safetensors").write_bytes((f / "weights.safetensors").read_bytes() + b"\0" * 8)
+    digest = sha256_hex((f / "weights.safetensors").read_bytes())
+    _rewrite_manifest(f, lambda m: m.update(weights_sha256=digest))
+    cases[f] = "8 trailing bytes belong to no tensor"
+    f = _base("weights_outside_folder")
+    _rewrite_manifest(f, lambda m: m.update(weights="../x/weights.safetensors"))
+    cases[f] = "weights: must name a file in the library folder"
     for folder, text in cases.items():
         (folder / "expect.txt").write_text(text + "\n")
 

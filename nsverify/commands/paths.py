@@ -1,0 +1,264 @@
+"""Output paths that never destroy an input or a key; every command that writes uses it.
+
+A command lists its inputs and outputs and calls :func:`check_outputs` before any work
+starts.  An output is refused (:class:`~nsverify.errors.UsageError`, exit status 2)
+when it
+
+* resolves -- through symbolic links, relative paths and ``..``, or as another name of
+  the same file (a hard link) -- to one of the command's inputs, including the files of
+  an input library folder (``LIB/manifest.json``, its weights) and, for an output
+  folder, the input library folder itself;
+* is an existing key file (a PEM private key, or a public key written by ``keygen``),
+  unless the command writes keys and was given ``--force``;
+* is an existing file when the command writes a key there, again unless ``--force``;
+* is another output of the same command;
+* exists and is a folder, a device, a FIFO or a socket (an atomic write would replace
+  it: ``-o /dev/null`` must not replace the device);
+* cannot be written: its folder is missing, not a folder or not writable (for an output
+  folder that does not exist yet: its nearest existing ancestor).
+
+A missing input is left to the command's loader, which reports it first.
+
+Inputs are never overwritten, with or without ``--force``.
+
+>>> import tempfile
+>>> folder = Path(tempfile.mkdtemp())
+>>> spec = folder / "task.toml"
+>>> _ = spec.write_text("name = 'x'")
+>>> check_outputs(spec_inputs(spec), file_output("-o", folder / "model.npz"))
+>>> check_outputs(spec_inputs(spec), file_output("-o", folder / ".." / folder.name / "task.toml"))
+Traceback (most recent call last):
+...
+nsverify.errors.UsageError: refusing to write -o .../task.toml: it is the spec ...
+"""
+
+from __future__ import annotations
+
+import os
+import stat
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from nsverify.artifacts.files import read_limited
+from nsverify.artifacts.strict import loads_json, loads_toml
+from nsverify.errors import UsageError
+
+__all__ = ["LIBRARY_FILES", "Input", "Output", "check_outputs", "file_input", "file_output",
+           "folder_output", "library_input", "spec_inputs"]
+
+LIBRARY_FILES = ("manifest.json", "weights.safetensors")
+
+PathLike = str | os.PathLike[str]
+_PEEK_LIMIT = 1 << 26  # bytes read of a spec or manifest to find the files it names
+_NEVER = "inputs are never overwritten, not even with --force; choose another output path."
+
+
+@dataclass(frozen=True)
+class Input:
+    """An input file or folder; ``what`` names it in messages ("the spec specs/a.toml").
+
+    ``member``: a file inside an input folder that need not exist (a library's weights).
+    """
+
+    what: str
+    path: Path
+    member: bool = False
+
+
+@dataclass(frozen=True)
+class Output:
+    """An output as the command line names it (``label``: "-o", "--plot").
+
+    ``folder``: a folder the command creates if missing, writing ``members`` in it.
+    ``key``: the command writes a key here (an existing file needs ``--force``).
+    """
+
+    label: str
+    path: Path
+    folder: bool = False
+    members: tuple[str, ...] = ()
+    key: bool = False
+
+
+def file_output(label: str, path: PathLike | None, key: bool = False) -> list[Output]:
+    """An output file if given (``key``: the command writes a key there)."""
+    return [] if path is None else [Output(label, Path(path), key=key)]
+
+
+def folder_output(label: str, path: PathLike | None,
+                  members: tuple[str, ...] = ()) -> list[Output]:
+    """An output folder if given, and the files the command writes in it."""
+    return [] if path is None else [Output(label, Path(path), folder=True, members=members)]
+
+
+def file_input(what: str, path: PathLike | None) -> list[Input]:
+    """An input file ("the certificate") if given."""
+    return [] if path is None else [Input(f"{what} {path}", Path(path))]
+
+
+def spec_inputs(path: PathLike | None) -> list[Input]:
+    """A spec and the GP data file it names (read leniently: the loader judges the spec)."""
+    if path is None:
+        return []
+    spec = Path(path)
+    found = [Input(f"the spec {spec}", spec)]
+    try:
+        gp = loads_toml(read_limited(spec, _PEEK_LIMIT))["dynamics"]["gp"]["data"]
+    except (OSError, ValueError, KeyError, TypeError):
+        return found
+    if isinstance(gp, str):
+        found.append(Input(f"the GP data {gp} of the spec {spec}", spec.parent / gp))
+    return found
+
+
+def library_input(path: PathLike | None) -> list[Input]:
+    """A library folder, its manifest and its weights file."""
+    if path is None:
+        return []
+    folder = Path(path)
+    names = set(LIBRARY_FILES)
+    try:
+        weights = loads_json(read_limited(folder / "manifest.json", _PEEK_LIMIT))["weights"]
+        if isinstance(weights, str) and Path(weights).name == weights:
+            names.add(weights)
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return [Input(f"the library {folder}", folder)] + [
+        Input(f"{name} of the library {folder}", folder / name, member=True)
+        for name in sorted(names)]
+
+
+def _resolve(path: Path) -> Path:
+    return Path(os.path.realpath(path))
+
+
+def _identity(path: Path) -> tuple[int, int] | None:
+    try:
+        info = os.stat(path)
+    except OSError:
+        return None
+    return info.st_dev, info.st_ino
+
+
+def _input_of(path: Path, inputs: Sequence[Input]) -> Input | None:
+    """The input that ``path`` resolves to (or is a hard link of), if any."""
+    resolved, identity = _resolve(path), _identity(path)
+    for item in inputs:
+        if resolved == _resolve(item.path) or (
+                identity is not None and identity == _identity(item.path)):
+            return item
+    return None
+
+
+def _refuse_input(label: str, path: Path, inputs: Sequence[Input]) -> None:
+    item = _input_of(path, inputs)
+    if item is not None:
+        verb = "is" if os.path.abspath(path) == os.path.abspath(item.path) else "resolves to"
+        raise UsageError(f"refusing to write {label} {path}: it {verb} {item.what}, an "
+                         "input of this command", hint=_NEVER)
+
+
+def _key_kind(path: Path) -> str | None:
+    """"private" or "public" if ``path`` is a regular file holding a key."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_CLOEXEC)
+    except OSError:
+        return None
+    with os.fdopen(fd, "rb") as handle:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            return None
+        head = handle.read(80)
+    if head.startswith(b"-----BEGIN") and b"PRIVATE KEY-----" in head.split(b"\n")[0]:
+        return "private"
+    return "public" if head.startswith(b'{"keyid":') else None
+
+
+def _refuse_key(out: Output, path: Path, force: bool) -> None:
+    if out.key and os.path.lexists(path) and not force:
+        raise UsageError(f"refusing to write {out.label} {path}: the file exists, and "
+                         "replacing a key loses it for good",
+                         hint="choose another path, or pass --force to replace the key pair.")
+    kind = _key_kind(path)
+    if kind is not None and not (out.key and force):
+        raise UsageError(f"refusing to write {out.label} {path}: it is an existing {kind} "
+                         "key, and replacing a key loses it for good",
+                         hint="choose another output path.")
+
+
+def _writable_folder(label: str, path: Path, folder: Path) -> None:
+    if not folder.is_dir():
+        state = "is not a folder" if folder.exists() else "does not exist"
+        raise UsageError(f"cannot write {label} {path}: the folder {folder} {state}",
+                         hint="create the folder first or choose another output path.")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise UsageError(f"cannot write {label} {path}: the folder {folder} is not writable",
+                         hint="choose a folder you may write to.")
+
+
+def _check_file(out: Output, path: Path, inputs: Sequence[Input], force: bool,
+                parent_exists: bool = True) -> None:
+    _refuse_input(out.label, path, inputs)
+    _refuse_key(out, path, force)
+    if path.exists() and not path.is_file():
+        kind = "a folder" if path.is_dir() else "a device, FIFO or socket, not a file"
+        raise UsageError(f"cannot write {out.label} {path}: it is {kind}, and outputs are "
+                         "written as new files that replace the old",
+                         hint="give the path of a file.")
+    if parent_exists:
+        _writable_folder(out.label, path, _resolve(path.parent))
+
+
+def _nearest_existing(path: Path) -> Path:
+    path = _resolve(path)
+    while not os.path.lexists(path) and path != path.parent:
+        path = path.parent
+    return path
+
+
+def _check_folder(out: Output, inputs: Sequence[Input], force: bool) -> None:
+    _refuse_input(out.label, out.path, inputs)
+    if out.path.exists() and not out.path.is_dir():
+        raise UsageError(f"cannot write {out.label} {out.path}: it exists and is not a folder",
+                         hint="choose another output folder.")
+    ancestor = _nearest_existing(out.path)
+    _writable_folder(out.label, out.path, ancestor)
+    for name in out.members:
+        _check_file(out, out.path / name, inputs, force, parent_exists=out.path.is_dir())
+
+
+def _written(outputs: Sequence[Output]) -> list[tuple[str, Path]]:
+    files = []
+    for out in outputs:
+        names = [out.path / n for n in out.members] if out.folder else [out.path]
+        files += [(out.label, p) for p in names]
+    return files
+
+
+def _refuse_repeats(outputs: Sequence[Output]) -> None:
+    seen: dict[Path, tuple[str, Path]] = {}
+    for label, path in _written(outputs):
+        key = _resolve(path)
+        if key in seen:
+            first = seen[key]
+            raise UsageError(f"{first[0]} {first[1]} and {label} {path} are the same file",
+                             hint="give each output its own path.")
+        seen[key] = (label, path)
+
+
+def check_outputs(inputs: Iterable[Input], outputs: Iterable[Output],
+                  force: bool = False) -> None:
+    """Refuse (UsageError) any output that would overwrite an input or a key, or that
+    cannot be written (see the module docstring).  ``force`` allows replacing keys only,
+    and only where an output is marked ``key``.  With an input missing nothing is
+    checked: the command fails on reading it, before it writes anything."""
+    ins, outs = list(inputs), list(outputs)
+    if any(not item.member and not os.path.lexists(item.path) for item in ins):
+        return  # the command's loader reports the missing input before anything is written
+    created = {_resolve(o.path) for o in outs if o.folder and not o.path.is_dir()}
+    for out in outs:
+        if out.folder:
+            _check_folder(out, ins, force)
+        else:  # a file in an output folder still to be created: that folder was checked
+            _check_file(out, out.path, ins, force, _resolve(out.path.parent) not in created)
+    _refuse_repeats(outs)
