@@ -32,7 +32,7 @@ def _add_dfa(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
                        description="Compile FORMULA and print its DFA (a table by default).")
     p.add_argument("formula", metavar="FORMULA")
     fmt = p.add_mutually_exclusive_group()
-    fmt.add_argument("--json", action="store_true", help="print the DFA JSON (DESIGN §4)")
+    fmt.add_argument("--json", action="store_true", help="print the DFA JSON (docs/formats.md)")
     fmt.add_argument("--dot", action="store_true", help="print Graphviz DOT")
     alpha = p.add_mutually_exclusive_group()
     alpha.add_argument("--props", metavar="a,b,...",
@@ -70,7 +70,7 @@ def _truncation(text: str) -> float:
 
 def _add_abstract(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("abstract", help="build the symbolic model (finite MDP) of a spec",
-                       description="Build the Gaussian-kernel MDP of FILE (DESIGN §7).")
+                       description="Build the Gaussian-kernel MDP of FILE (docs/formats.md).")
     p.add_argument("file", metavar="FILE")
     p.add_argument("-o", "--output", metavar="MODEL.npz", help="write the model (atomically)")
     p.add_argument("--truncation", type=_truncation, default=1e-6,

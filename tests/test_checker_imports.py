@@ -1,4 +1,5 @@
-"""The checker is the trusted base: it may import only what DESIGN §2 allows."""
+"""The checker is the trusted base: it imports only the standard library, numpy, z3 and
+nsverify.artifacts."""
 
 from __future__ import annotations
 

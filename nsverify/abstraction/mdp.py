@@ -201,7 +201,7 @@ def _assemble(counts: np.ndarray, cols: list[np.ndarray], data: list[np.ndarray]
 
 
 def save_mdp(mdp: FiniteMDP, path: str | Path) -> None:
-    """Store Σ̂ in the npz layout of DESIGN.md §7 (atomically)."""
+    """Store Σ̂ in the npz layout of docs/formats.md (atomically)."""
     m = mdp.matrix
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
         np.savez(handle, format=np.array(MDP_FORMAT), indptr=m.indptr, indices=m.indices,

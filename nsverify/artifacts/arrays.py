@@ -1,5 +1,5 @@
 """Arrays inside canonical JSON: dtype, shape, base64 of little-endian C-order bytes,
-and the sha256 of those bytes (DESIGN §8).
+and the sha256 of those bytes (docs/formats.md).
 
 >>> import numpy as np
 >>> record = encode_array(np.array([[1, -1]], dtype=np.int32))

@@ -1,4 +1,4 @@
-"""Canonical JSON (DESIGN.md section 5) and sha256 helpers.
+"""Canonical JSON (docs/formats.md) and sha256 helpers.
 
 Canonical JSON is UTF-8 with sorted keys, no insignificant white space, floats in
 Python's shortest round-trip form, and no NaN or infinity (they are rejected, since

@@ -1,4 +1,4 @@
-"""Theorem 1 and 2 constants and guarantee margins (DESIGN §9)."""
+"""Theorem 1 and 2 constants and guarantee margins (docs/guarantees.md)."""
 
 from nsverify.bounds.theorem import (
     SQRT_2_OVER_PI,

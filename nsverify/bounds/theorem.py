@@ -1,4 +1,4 @@
-"""The constants of Theorems 1 and 2 (DESIGN §9), as rational upper bounds.
+"""The constants of Theorems 1 and 2 (docs/guarantees.md), as rational upper bounds.
 
 Every irrational quantity is replaced by a rational upper bound (square roots checked
 exactly: ``r² >= x``), and every float input is taken at its exact value, so each

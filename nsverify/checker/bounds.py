@@ -1,4 +1,4 @@
-"""Independent recomputation of Δ^NN and the Z-free bound H·Δ^NN (DESIGN §9).
+"""Independent recomputation of Δ^NN and the Z-free bound H·Δ^NN (docs/guarantees.md).
 
 Everything is re-derived from the raw spec and the *verified* network Lipschitz bounds:
 the grids' edges, the Gaussian kernel's constants, and the analytic Lipschitz bounds

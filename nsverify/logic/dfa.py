@@ -12,7 +12,7 @@ The pipeline has four small stages, each a function over plain data:
    breadth-first renumbering (initial state 0, letters in alphabet order).
 
 The result accepts a finite word iff every infinite extension of it over the alphabet
-satisfies the formula (DESIGN.md section 4).  It is complete, minimal, reachable, and
+satisfies the formula (docs/spec.md, "Formulas").  It is complete, minimal, reachable, and
 its accepting states are absorbing.
 
 >>> dfa = compile_dfa("F[0,2] goal & G[0,2] !obs")
@@ -128,7 +128,7 @@ class DFA:
         return state in self.accepting
 
     def to_dict(self) -> dict[str, Any]:
-        """The DFA JSON of DESIGN.md section 4.
+        """The DFA JSON of docs/formats.md.
 
         Over the full powerset ``delta`` is indexed by letter mask (bit i means
         ``propositions[i]`` holds) and there is no ``letters`` key; over any other

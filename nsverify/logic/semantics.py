@@ -1,7 +1,7 @@
 """The reference semantics: truth of a formula on an ultimately periodic word.
 
 This evaluator is deliberately independent of the DFA compiler (it shares only the
-AST): it reads DESIGN.md section 4 literally, so the property test "formula truth ==
+AST): it reads the semantics of docs/spec.md literally, so the property test "formula truth ==
 automaton acceptance" compares two unrelated implementations.
 
 A lasso word is ``word[:loop] · word[loop:]^ω``.  The suffix at an infinite index

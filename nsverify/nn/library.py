@@ -1,4 +1,4 @@
-"""Network libraries: a folder with ``manifest.json`` and ``weights.safetensors`` (DESIGN §5).
+"""Network libraries: a folder with ``manifest.json`` and ``weights.safetensors`` (docs/formats.md).
 
 Entry ``i`` of ``manifest["entries"]`` is the local network NN_(q,P) whose layer ``l``
 is ``layers.{l}.weight[i]`` / ``layers.{l}.bias[i]``.  The manifest records the sha256 of

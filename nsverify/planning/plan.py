@@ -1,4 +1,4 @@
-"""Signed plans (DESIGN §8): build the payload, sign it, and verify it.
+"""Signed plans (docs/formats.md): build the payload, sign it, and verify it.
 
 ``verify_plan`` checks, in this order: the DSSE signature, the payload type, the payload
 format (strict canonical JSON: the bytes must be exactly the canonical form of what they

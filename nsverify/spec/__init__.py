@@ -1,4 +1,4 @@
-"""Task specs: TOML files (DESIGN.md section 3) loaded into frozen, validated data."""
+"""Task specs: TOML files (docs/spec.md) loaded into frozen, validated data."""
 
 from nsverify.spec.load import load_task, loads_task
 from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task, TrainingConfig

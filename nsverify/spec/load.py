@@ -302,7 +302,7 @@ def loads_task(text: str, path: str = "<spec>", data: bytes | None = None) -> Ta
 
 def _toml(path: str, data: bytes) -> dict[str, Any]:
     """The TOML document, read strictly; every refusal names the file."""
-    hint = "a spec is a TOML file of the form of specs/*.toml (DESIGN.md section 3)."
+    hint = "a spec is a TOML file of the form of specs/*.toml (docs/spec.md)."
     try:
         return loads_toml(data)
     except StrictError as exc:

@@ -1,4 +1,4 @@
-"""The task spec as frozen data (DESIGN.md section 3)."""
+"""The task spec as frozen data (docs/spec.md)."""
 
 from __future__ import annotations
 
@@ -38,7 +38,7 @@ class Dynamics:
 
 @dataclass(frozen=True)
 class TrainingConfig:
-    """The optional ``[training]`` table (Alg. 1-2); the defaults are DESIGN §3's.
+    """The optional ``[training]`` table (Alg. 1-2); the defaults are those of docs/spec.md.
 
     Rewards are ``r(x, u) = -w1 c(x, u) - w2 ||u - κ(x)||`` with ``κ(x) = ct(P) [x; 1]``;
     ``cost`` is ``"energy"`` (``c = ||u||²``) or ``"package.module:function"``.

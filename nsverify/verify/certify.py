@@ -1,4 +1,4 @@
-"""Producing certificates (DESIGN §6): enumerate, check exactly, project, record.
+"""Producing certificates (docs/formats.md): enumerate, check exactly, project, record.
 
 For each library entry NN_(q,P): enumerate its regions on cell q, compute every
 region's ``K`` exactly (rationals from the float weights), and compare with the closed

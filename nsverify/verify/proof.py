@@ -1,4 +1,4 @@
-"""Split-tree completeness proofs (DESIGN §6 (b)), built from the enumerator's decisions.
+"""Split-tree completeness proofs (docs/formats.md, "proof"), built from the enumerator's decisions.
 
 The tree mirrors the enumeration: a node is the polytope "q and the signs decided on
 the path"; at depth j it either *fixes* neuron j -- with exact Farkas multipliers
