@@ -27,177 +27,291 @@ from nsverify.errors import NsverifyError
 __all__ = ["build_parser", "entry_point", "main"]
 
 
-def _add_dfa(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("dfa", help="compile a co-safe formula to its minimal good-prefix DFA",
-                       description="Compile FORMULA and print its DFA (a table by default).")
-    p.add_argument("formula", metavar="FORMULA")
+DOCS = ("Formats and guarantees: docs/spec.md (task specs), docs/formats.md (files), "
+        "docs/guarantees.md (what each number means) in the nsverify repository.")
+
+
+class _Help(argparse.ArgumentDefaultsHelpFormatter, argparse.RawDescriptionHelpFormatter):
+    """Show every option's default (none for flags and unset options); keep descriptions
+    as written."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default in (None, False, [], argparse.SUPPRESS) or "default" in text:
+            return text
+        return super()._get_help_string(action) or text
+
+
+Sub = argparse._SubParsersAction  # type: ignore[type-arg]
+
+
+def _command(sub: Sub, name: str, summary: str, description: str) -> argparse.ArgumentParser:
+    return sub.add_parser(name, help=summary, description=description, epilog=DOCS,  # type: ignore[no-any-return]
+                          formatter_class=_Help)
+
+
+def _workers(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, default=1, metavar="N",
+                   help="processes for the per-network work (Ctrl-C stops them at once)")
+
+
+def _no_cache(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--no-cache", action="store_true",
+                   help="re-run the exact certificate check even if this certificate and "
+                        "library passed it before (see nsverify/cache.py)")
+
+
+def _add_dfa(sub: Sub) -> None:
+    p = _command(sub, "dfa", "compile a co-safe formula to its minimal good-prefix DFA",
+                 "Compile FORMULA and print its DFA (a table by default).")
+    p.add_argument("formula", metavar="FORMULA", help="a co-safe formula (docs/spec.md)")
     fmt = p.add_mutually_exclusive_group()
     fmt.add_argument("--json", action="store_true", help="print the DFA JSON (docs/formats.md)")
     fmt.add_argument("--dot", action="store_true", help="print Graphviz DOT")
     alpha = p.add_mutually_exclusive_group()
     alpha.add_argument("--props", metavar="a,b,...",
-                       help="propositions (mask bit order) of the full-powerset alphabet")
+                       help="propositions (mask bit order) of the full-powerset alphabet; "
+                            "default: the formula's, sorted")
     alpha.add_argument("--letters", metavar="'{} {a} {a,b}'",
                        help="an explicit alphabet: letters in braces, separated by spaces")
     p.add_argument("-o", "--output", metavar="FILE", help="write to FILE (atomically)")
     p.set_defaults(run=_run_dfa)
 
 
-def _add_demo(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("demo", help="a small end-to-end run on the shipped scenarios",
-                       description="Compile the example formulas, then certify, plan, "
-                                   "verify and simulate the paper's toy example end to end.")
-    p.add_argument("--specs", metavar="DIR", help="the specs folder (default: the shipped one)")
+def _add_demo(sub: Sub) -> None:
+    p = _command(sub, "demo", "a small end-to-end run on the shipped scenarios",
+                 "Compile the example formulas, then certify, plan, verify and simulate "
+                 "the paper's toy example end to end.")
+    p.add_argument("--specs", metavar="DIR",
+                   help="the specs folder; default: the shipped one")
     p.add_argument("--out", metavar="DIR", default="nsverify-demo",
-                   help="where the demo's library, certificate and plan go")
+                   help="where the demo's library, certificate, plan and figures go")
     p.set_defaults(run=_run_demo)
 
 
-def _add_spec(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("spec", help="task spec tools", description="Task spec tools.")
+def _add_spec(sub: Sub) -> None:
+    p = _command(sub, "spec", "task spec tools", "Task spec tools.")
     spec_sub = p.add_subparsers(dest="spec_command", metavar="ACTION", required=True)
-    check = spec_sub.add_parser("check", help="validate a spec and summarise it")
-    check.add_argument("file", metavar="FILE")
+    check = _command(spec_sub, "check", "validate a spec and summarise it",
+                     "Validate FILE and print its grids, dynamics, propositions (polarity "
+                     "and the cells each labels) and initial cells, after any warnings.")
+    check.add_argument("file", metavar="FILE", help="the task spec (TOML, docs/spec.md)")
     check.set_defaults(run=lambda a: _lazy("spec", "run_spec_check")(a.file))
 
 
 def _truncation(text: str) -> float:
-    value = float(text)
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text}") from None
     if not 0.0 <= value < 1.0:
         raise argparse.ArgumentTypeError(f"must lie in [0, 1), got {text}")
     return value
 
 
-def _add_abstract(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("abstract", help="build the symbolic model (finite MDP) of a spec",
-                       description="Build the Gaussian-kernel MDP of FILE (docs/formats.md).")
-    p.add_argument("file", metavar="FILE")
+def _add_abstract(sub: Sub) -> None:
+    p = _command(sub, "abstract", "build the symbolic model (finite MDP) of a spec",
+                 "Build the Gaussian-kernel MDP Σ̂ of FILE (layout: docs/formats.md).  "
+                 "The model records the spec's sha256: plan --model and bound --model "
+                 "accept it for that spec only.")
+    p.add_argument("file", metavar="FILE", help="the task spec")
     p.add_argument("-o", "--output", metavar="MODEL.npz", help="write the model (atomically)")
     p.add_argument("--truncation", type=_truncation, default=1e-6,
-                   help="drop entries below this mass, counting them as lost (default 1e-6)")
+                   help="drop entries below this mass, counting them as lost")
     p.set_defaults(run=lambda a: _lazy("spec", "run_abstract")(a.file, a.output, a.truncation))
 
 
-def _add_check_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("check-library", help="certify every network of a library",
-                       description="Enumerate the linear regions of every network on its cell, "
-                                   "check each affine piece against its partition exactly, "
-                                   "optionally project, and write a certificate.")
-    p.add_argument("library", metavar="LIB")
-    p.add_argument("--spec", required=True, metavar="SPEC")
-    p.add_argument("--project", action="store_true", help="repair violating networks (LP)")
+def _add_check_library(sub: Sub) -> None:
+    p = _command(sub, "check-library", "certify every network of a library",
+                 "Enumerate the linear regions of every network on its cell, check each "
+                 "affine piece against its partition exactly, optionally project, and "
+                 "write a certificate.  The input library is never modified.")
+    p.add_argument("library", metavar="LIB", help="the library folder")
+    p.add_argument("--spec", required=True, metavar="SPEC",
+                   help="a spec on the library's grids (its grids are checked)")
+    p.add_argument("--project", action="store_true",
+                   help="repair violating networks by the projection LP (needs -o)")
     p.add_argument("-o", "--output", metavar="FIXED_LIB", help="folder for the repaired library")
     p.add_argument("--certificate", metavar="CERT",
-                   help="certificate path (default: certificate.json in the library folder)")
-    p.add_argument("--workers", type=int, default=1, metavar="N")
+                   help="certificate path; default: certificate.json in the output (or "
+                        "input) library folder")
+    _workers(p)
     p.set_defaults(run=lambda a: _lazy("library", "run_check_library")(
         a.library, a.spec, a.project, a.output, a.certificate, a.workers))
 
 
-def _add_check_certificate(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("check-certificate", help="re-verify a certificate exactly",
-                       description="Re-verify every claim of CERT in exact arithmetic, "
-                                   "independently of the code that produced it.")
-    p.add_argument("certificate", metavar="CERT")
-    p.add_argument("--library", required=True, metavar="LIB")
+def _add_check_certificate(sub: Sub) -> None:
+    p = _command(sub, "check-certificate", "re-verify a certificate exactly (exit 0 / 1 / 2)",
+                 "Re-verify every claim of CERT in exact arithmetic, independently of the "
+                 "code that produced it.  Always checks (never reads the verification "
+                 "cache; a passing check is stored in it).")
+    p.add_argument("certificate", metavar="CERT", help="the certificate JSON")
+    p.add_argument("--library", required=True, metavar="LIB", help="the library it certifies")
     p.add_argument("--spec", metavar="SPEC",
                    help="also check that the spec uses the library's grids and that its "
                         "labelling is sound (a certificate binds the grids, not a task)")
-    p.add_argument("--workers", type=int, default=1, metavar="N")
+    _workers(p)
     p.add_argument("--z3", action="store_true",
                    help="also prove coverage with z3 where a split-tree proof is given")
     p.set_defaults(run=lambda a: _lazy("checker", "run_check_certificate")(
         a.certificate, a.library, a.spec, a.workers, a.z3))
 
 
-def _positive_float(text: str) -> float:
+def _epsilon(text: str) -> float:
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
+    return value
 
 
-def _add_bound(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("bound", help="Theorem 1/2 guarantee margins for a certified library",
-                       description="Compute the constants of Theorems 1 and 2 from the spec, "
-                                   "the verified certificate and the dynamics, run the DP, "
-                                   "and report guaranteed lower bounds per initial cell.")
-    p.add_argument("spec", metavar="SPEC")
-    p.add_argument("--library", required=True, metavar="LIB")
-    p.add_argument("--certificate", required=True, metavar="CERT")
-    p.add_argument("--plan", metavar="PLAN", help="read V̂_0 from this signed plan")
-    p.add_argument("--public-key", metavar="PUB", help="verifies --plan")
-    p.add_argument("--target-epsilon", type=_positive_float, metavar="E")
-    p.add_argument("--json", action="store_true")
-    p.add_argument("--workers", type=int, default=1, metavar="N")
+def _add_bound(sub: Sub) -> None:
+    p = _command(sub, "bound", "Theorem 1/2 guarantee margins for a certified library",
+                 "Compute the constants of Theorems 1 and 2 from the spec, the verified "
+                 "certificate and the dynamics, run the DP, and report guaranteed lower "
+                 "bounds per initial cell (docs/guarantees.md).")
+    p.add_argument("spec", metavar="SPEC", help="the task spec")
+    p.add_argument("--library", required=True, metavar="LIB", help="the certified library")
+    p.add_argument("--certificate", required=True, metavar="CERT", help="its certificate")
+    p.add_argument("--plan", metavar="PLAN", help="read V̂_0 from this signed plan instead of "
+                                                   "running the DP")
+    p.add_argument("--public-key", metavar="PUB", help="the key that verifies --plan")
+    p.add_argument("--model", metavar="MODEL.npz",
+                   help="Σ̂ written by nsverify abstract for this spec (skips building it)")
+    p.add_argument("--target-epsilon", type=_epsilon, metavar="E",
+                   help="also report the grid refinement that brings the bound below E")
+    p.add_argument("--json", action="store_true", help="print one JSON object (docs/guarantees.md)")
+    _workers(p)
+    _no_cache(p)
     p.set_defaults(run=lambda a: _lazy("bound", "run_bound")(
         a.spec, a.library, a.certificate, a.plan, a.target_epsilon, a.json, a.workers,
-        a.public_key))
+        a.public_key, a.model, a.no_cache))
 
 
-def _add_planning(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("keygen", help="create an Ed25519 key pair for signing plans",
-                       description="Write a private key KEY (mode 0600) and its public key "
-                                   "KEY.pub; existing files are never replaced without "
-                                   "--force.")
+def _add_keygen(sub: Sub) -> None:
+    p = _command(sub, "keygen", "create an Ed25519 key pair for signing plans",
+                 "Write a private key KEY (mode 0600) and its public key KEY.pub; existing "
+                 "files are never replaced without --force.")
     p.add_argument("-o", "--output", required=True, metavar="KEY",
                    help="the private key file; the public key goes to KEY.pub")
     p.add_argument("--force", action="store_true",
                    help="replace an existing KEY and KEY.pub (the old key is lost)")
     p.set_defaults(run=lambda a: _lazy("plan", "run_keygen")(a.output, a.force))
-    p = sub.add_parser("plan", help="DP over the product MDP; write a signed plan",
-                       description="Check the certificate, build the MDP over the verified "
-                                   "(q, P) pairs, run the DP of Alg. 3 and sign the plan.")
-    p.add_argument("spec", metavar="SPEC")
-    p.add_argument("--library", required=True, metavar="LIB")
-    p.add_argument("--certificate", required=True, metavar="CERT")
-    p.add_argument("--key", required=True, metavar="KEY")
-    p.add_argument("-o", "--output", required=True, metavar="PLAN")
-    p.add_argument("--workers", type=int, default=1, metavar="N")
+
+
+def _add_plan(sub: Sub) -> None:
+    p = _command(sub, "plan", "DP over the product MDP; write a signed plan",
+                 "Check the certificate (or reuse a cached check), build the MDP over the "
+                 "verified (q, P) pairs, run the DP of Alg. 3 and sign the plan.")
+    p.add_argument("spec", metavar="SPEC", help="the task spec")
+    p.add_argument("--library", required=True, metavar="LIB", help="the certified library")
+    p.add_argument("--certificate", required=True, metavar="CERT", help="its certificate")
+    p.add_argument("--key", required=True, metavar="KEY", help="the private key (keygen)")
+    p.add_argument("-o", "--output", required=True, metavar="PLAN", help="the signed plan")
+    p.add_argument("--model", metavar="MODEL.npz",
+                   help="Σ̂ written by nsverify abstract for this spec (skips building it)")
+    p.add_argument("--all-pairs", action="store_true",
+                   help="plan over every (q, P) pair (Runtime-Select with centre "
+                        "controllers), not only the library's; run it with simulate "
+                        "--transfer, which trains the missing networks (Alg. 5)")
+    _workers(p)
+    _no_cache(p)
     p.set_defaults(run=lambda a: _lazy("plan", "run_plan")(
-        a.spec, a.library, a.certificate, a.key, a.output, a.workers))
-    p = sub.add_parser("verify-plan", help="verify a signed plan (exit 0 / 1 / 2)")
-    p.add_argument("plan", metavar="PLAN")
-    p.add_argument("--public-key", required=True, metavar="PUB")
-    p.add_argument("--spec", metavar="SPEC")
-    p.add_argument("--library", metavar="LIB")
-    p.add_argument("--certificate", metavar="CERT")
-    p.add_argument("--recheck", action="store_true", help="re-run the DP and compare bits")
-    p.add_argument("--workers", type=int, default=1, metavar="N")
+        a.spec, a.library, a.certificate, a.key, a.output, a.workers, a.model, a.no_cache,
+        a.all_pairs))
+
+
+def _add_verify_plan(sub: Sub) -> None:
+    p = _command(sub, "verify-plan", "verify a signed plan (exit 0 / 1 / 2)",
+                 "Check the signature first, then the payload, every array hash and, when "
+                 "given, the spec, library and certificate hashes; with the spec, the "
+                 "trusted checker re-derives that every cell label is sound.")
+    p.add_argument("plan", metavar="PLAN", help="the signed plan")
+    p.add_argument("--public-key", required=True, metavar="PUB", help="the signer's KEY.pub")
+    p.add_argument("--spec", metavar="SPEC", help="check the plan was made for this spec")
+    p.add_argument("--library", metavar="LIB", help="check the plan was made for this library")
+    p.add_argument("--certificate", metavar="CERT",
+                   help="check the plan was made with this certificate")
+    p.add_argument("--recheck", action="store_true",
+                   help="re-run the exact check (never cached) and the DP, and compare the "
+                        "policy and values bit for bit (needs --spec, --library, "
+                        "--certificate)")
+    _workers(p)
     p.set_defaults(run=lambda a: _lazy("plan", "run_verify_plan")(
         a.plan, a.public_key, a.spec, a.library, a.certificate, a.recheck, a.workers))
-    p = sub.add_parser("simulate", help="Monte-Carlo closed-loop runs of a verified plan")
-    p.add_argument("plan", metavar="PLAN")
-    p.add_argument("--library", required=True, metavar="LIB")
-    p.add_argument("--spec", required=True, metavar="SPEC")
-    p.add_argument("--public-key", required=True, metavar="PUB")
-    p.add_argument("--episodes", type=int, default=1000, metavar="N")
-    p.add_argument("--seed", type=int, default=0, metavar="S")
-    p.add_argument("--plot", metavar="OUT.png")
-    p.add_argument("--value-plot", metavar="OUT.png")
-    p.set_defaults(run=lambda a: _lazy("plan", "run_simulate")(
-        a.plan, a.library, a.spec, a.public_key, a.episodes, a.seed, a.plot, a.value_plot))
 
 
-def _add_random_library(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("random-library", help="write a random library for a spec (testing)",
-                       description="Random local networks for SPEC, for tests and benchmarks.")
-    p.add_argument("spec", metavar="SPEC")
-    p.add_argument("-o", "--output", required=True, metavar="LIB")
+def _add_simulate(sub: Sub) -> None:
+    p = _command(sub, "simulate", "Monte-Carlo closed-loop runs of a verified plan",
+                 "Run the composed planner on the true stochastic kernel from uniform points "
+                 "of the initial cells; print the empirical satisfaction with its "
+                 "Clopper-Pearson interval beside V̂_0 and the Theorem 1 bound.")
+    p.add_argument("plan", metavar="PLAN", help="the signed plan")
+    p.add_argument("--library", required=True, metavar="LIB", help="the plan's library")
+    p.add_argument("--spec", required=True, metavar="SPEC", help="the plan's spec")
+    p.add_argument("--public-key", required=True, metavar="PUB", help="the signer's KEY.pub")
+    p.add_argument("--episodes", type=int, default=1000, metavar="N", help="closed-loop runs")
+    p.add_argument("--seed", type=int, default=0, metavar="S", help="random seed of the runs")
+    p.add_argument("--plot", metavar="OUT.png", help="plot the workspace with 60 runs")
+    p.add_argument("--value-plot", metavar="OUT.png",
+                   help="plot V̂_0 per cell (one panel per heading slice in 3-D)")
+    p.add_argument("--transfer", action="store_true",
+                   help="train, certify and verify networks the plan selects but the "
+                        "library lacks (Alg. 5; plan with --all-pairs)")
+    p.add_argument("--transfer-out", metavar="NEW_LIB",
+                   help="folder of the new library version; default: LIB-transfer")
+    p.add_argument("--transfer-episodes", type=int, default=80, metavar="N",
+                   help="PPO episodes per transferred network")
+    p.add_argument("--certificate", metavar="CERT",
+                   help="LIB's certificate, whose entries the new version reuses")
+    p.set_defaults(run=lambda a: _lazy("simulate", "run_simulate")(
+        a.plan, a.library, a.spec, a.public_key, a.episodes, a.seed, a.plot, a.value_plot,
+        a.transfer, a.transfer_out, a.transfer_episodes, a.certificate))
+
+
+def _add_import_export(sub: Sub) -> None:
+    p = _command(sub, "import-library", "build a library from networks trained elsewhere",
+                 "Build LIB from one ONNX file per (q, P) pair (--list: JSON "
+                 '[{"q", "P", "onnx"}] or CSV q,P,onnx) or from a torch bundle (--torch: '
+                 '{"entries": [[q, P]], "state_dicts": [...]} of Sequential(Linear, ReLU, '
+                 "..., Linear)).  Certify it next with check-library --project.")
+    p.add_argument("spec", metavar="SPEC", help="the spec whose grids the library uses")
+    p.add_argument("--list", metavar="NETS", help="a JSON or CSV list of q, P, onnx path")
+    p.add_argument("--torch", metavar="BUNDLE.pt", help="a torch.save bundle of state dicts")
+    p.add_argument("-o", "--output", required=True, metavar="LIB", help="the library folder")
+    p.set_defaults(run=lambda a: _lazy("onnx", "run_import_library")(
+        a.spec, a.list, a.torch, a.output))
+    p = _command(sub, "export-onnx", "write one network of a library as ONNX",
+                 "Write NN_(q,P) of LIB as an ONNX model (VNN-COMP conventions, float64).")
+    p.add_argument("library", metavar="LIB", help="the library folder")
+    p.add_argument("--entry", required=True, metavar="q,P", help="the pair to export")
+    p.add_argument("-o", "--output", required=True, metavar="NET.onnx", help="the ONNX file")
+    p.set_defaults(run=lambda a: _lazy("onnx", "run_export_onnx")(a.library, a.entry,
+                                                                   a.output))
+
+
+def _add_random_library(sub: Sub) -> None:
+    p = _command(sub, "random-library", "write a random library for a spec (testing)",
+                 "Random local networks for SPEC, for tests and benchmarks; most need the "
+                 "projection (check-library --project).")
+    p.add_argument("spec", metavar="SPEC", help="the task spec (its grids)")
+    p.add_argument("-o", "--output", required=True, metavar="LIB", help="the library folder")
     p.add_argument("--hidden", default="6", help="hidden layer sizes, e.g. 6 or 16,16")
     p.add_argument("--entries", type=int, default=None, metavar="K",
-                   help="only K random (q, P) pairs (default: all)")
-    p.add_argument("--seed", type=int, default=0)
+                   help="only K random (q, P) pairs; default: all")
+    p.add_argument("--seed", type=int, default=0, help="random seed")
     p.set_defaults(run=lambda a: _lazy("library", "run_random_library")(
         a.spec, a.output, a.hidden, a.entries, a.seed))
 
 
-def _add_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
-    p = sub.add_parser("train", help="formally train and certify a library (Alg. 1, 2, 4)",
-                       description="Train one local network per (q, P) pair by batched PPO "
-                                   "on the spec's [training] settings, project every output "
-                                   "layer into its partition (Alg. 1), certify every network "
-                                   "exactly, and write LIB with LIB/certificate.json.")
+def _add_train(sub: Sub) -> None:
+    p = _command(sub, "train", "formally train and certify a library (Alg. 1, 2, 4)",
+                 "Train one local network per (q, P) pair by batched PPO on the spec's "
+                 "[training] settings, project every output layer into its partition "
+                 "(Alg. 1), certify every network exactly, and write LIB with "
+                 "LIB/certificate.json.")
     p.add_argument("spec", metavar="SPEC", help="the spec: grids, dynamics, [training]")
     p.add_argument("-o", "--output", required=True, metavar="LIB",
                    help="the library folder to write (refused if it exists, unless --force)")
@@ -208,15 +322,15 @@ def _add_train(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                         "Alg. 4) or a JSON list of [q, P] (default: used with --tasks, "
                         "else all)")
     p.add_argument("--episodes", type=int, metavar="N",
-                   help="PPO episodes per network (default: [training].episodes, 800)")
+                   help="PPO episodes per network; default: the spec's [training].episodes")
     p.add_argument("--workers", type=int, default=1, metavar="N",
-                   help="processes training chunks of networks in parallel (default 1)")
+                   help="processes training chunks of networks in parallel")
     p.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
-                   help="torch device (default cpu; runs are bit-for-bit reproducible on cpu)")
+                   help="torch device (runs are bit-for-bit reproducible on cpu)")
     p.add_argument("--resume", action="store_true",
                    help="continue an interrupted run from LIB.checkpoint")
     p.add_argument("--projection", choices=("lp", "qp"), default="lp",
-                   help="projection backend: lp (Prop. 2, HiGHS; default) or qp (Euclidean, "
+                   help="projection backend: lp (Prop. 2, HiGHS) or qp (Euclidean, "
                         "cvxpy + Clarabel); either way the result is checked exactly")
     p.add_argument("--force", action="store_true",
                    help="replace an existing LIB (and discard a checkpoint unless --resume)")
@@ -236,7 +350,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="nsverify",
         description="Verified neurosymbolic motion and task planning for BLTL/scLTL tasks.",
-    )
+        epilog=DOCS)
     parser.add_argument("--version", action="version", version=f"nsverify {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     _add_abstract(sub)
@@ -245,10 +359,14 @@ def build_parser() -> argparse.ArgumentParser:
     _add_check_library(sub)
     _add_demo(sub)
     _add_dfa(sub)
-    _add_planning(sub)
+    _add_import_export(sub)
+    _add_keygen(sub)
+    _add_plan(sub)
     _add_random_library(sub)
+    _add_simulate(sub)
     _add_spec(sub)
     _add_train(sub)
+    _add_verify_plan(sub)
     return parser
 
 

@@ -90,7 +90,7 @@ def test_existing_library_needs_force(tmp_path: Path,
     lib = tmp_path / "lib"
     assert main(["train", str(spec), "-o", str(lib)]) == 0
     out = capsys.readouterr().out
-    assert "trained 3/3 networks" in out and "ETA" in out  # plain lines off a terminal
+    assert "training networks: 3/3" in out and "ETA" in out  # plain lines off a terminal
     first = _bytes(lib)
     assert main(["train", str(spec), "-o", str(lib), "--episodes", "6"]) == 2
     err = capsys.readouterr().err

@@ -6,10 +6,11 @@ from nsverify.abstraction.mdp import (
     FiniteMDP,
     build_mdp,
     load_mdp,
+    load_model_for,
     mean_function,
     require_rows_fit,
     save_mdp,
 )
 
 __all__ = ["MDP_FORMAT", "FiniteMDP", "KernelOptions", "build_mdp", "interval_mass", "load_mdp",
-           "mean_function", "require_rows_fit", "save_mdp"]
+           "load_model_for", "mean_function", "require_rows_fit", "save_mdp"]

@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 import zipfile
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -28,8 +28,8 @@ from nsverify.errors import InputError
 from nsverify.geometry import kappa
 from nsverify.spec.model import Task
 
-__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "mean_function",
-           "require_rows_fit", "save_mdp"]
+__all__ = ["MDP_FORMAT", "FiniteMDP", "build_mdp", "load_mdp", "load_model_for",
+           "mean_function", "require_rows_fit", "save_mdp"]
 
 MDP_FORMAT = "nsverify-mdp/1"
 Progress = Callable[[int], None]
@@ -45,6 +45,8 @@ class FiniteMDP:
     available: np.ndarray
     n_cells: int
     n_partitions: int
+    spec_sha256: str | None = None  # the spec it was built from (a saved model is bound to it)
+    truncation: float | None = None
 
     @property
     def nnz(self) -> int:
@@ -52,6 +54,13 @@ class FiniteMDP:
 
     def row(self, q: int, p: int) -> int:
         return q * self.n_partitions + p
+
+    def restricted(self, partitions: Mapping[int, Sequence[int]]) -> FiniteMDP:
+        """The same model with only the rows of ``partitions`` available (the planner
+        then never selects another pair)."""
+        keep = np.zeros(self.n_cells * self.n_partitions, dtype=bool)
+        keep[_requested_rows(self.n_cells, self.n_partitions, partitions)] = True
+        return replace(self, available=self.available & keep)
 
 
 def _requested_rows(n_cells: int, n_parts: int,
@@ -178,7 +187,9 @@ def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
         data.append(block.mass)
         if progress is not None:
             progress(len(chunk))
-    return _assemble(counts, cols, data, lost, outside, rows, n_cells, n_parts, halves, grid.cells)
+    mdp = _assemble(counts, cols, data, lost, outside, rows, n_cells, n_parts, halves,
+                    grid.cells)
+    return replace(mdp, spec_sha256=task.sha256, truncation=options.truncation)
 
 
 def _assemble(counts: np.ndarray, cols: list[np.ndarray], data: list[np.ndarray],
@@ -204,10 +215,12 @@ def save_mdp(mdp: FiniteMDP, path: str | Path) -> None:
     """Store Σ̂ in the npz layout of docs/formats.md (atomically)."""
     m = mdp.matrix
     with atomic_path(path) as tmp, open(tmp, "wb") as handle:
+        binding = {} if mdp.spec_sha256 is None else {
+            "spec_sha256": np.array(mdp.spec_sha256), "truncation": np.array(mdp.truncation)}
         np.savez(handle, format=np.array(MDP_FORMAT), indptr=m.indptr, indices=m.indices,
                  data=m.data, shape=np.asarray(m.shape, dtype=np.int64), lost=mdp.lost,
                  outside=mdp.outside, available=mdp.available,
-                 n_partitions=np.asarray(mdp.n_partitions))
+                 n_partitions=np.asarray(mdp.n_partitions), **binding)
 
 
 def load_mdp(path: str | Path) -> FiniteMDP:
@@ -238,5 +251,33 @@ def load_mdp(path: str | Path) -> FiniteMDP:
         raise InputError(f"{path}: shapes disagree (rows {rows}, cells {n_cells}, "
                          f"partitions {n_parts}, lost {arrays['lost'].shape})")
     outside = arrays.get("outside", np.zeros(rows))
+    _check_masses(path, matrix, arrays["lost"], outside, arrays["available"], rows)
+    sha = str(arrays["spec_sha256"]) if "spec_sha256" in arrays else None
+    truncation = float(arrays["truncation"]) if "truncation" in arrays else None
     return FiniteMDP(matrix, arrays["lost"], outside, arrays["available"].astype(bool),
-                     n_cells, n_parts)
+                     n_cells, n_parts, sha, truncation)
+
+
+def _check_masses(path: str | Path, matrix: sp.csr_array, lost: np.ndarray,
+                  outside: np.ndarray, available: np.ndarray, rows: int) -> None:
+    """Probabilities in [0, 1], finite, one flag per row."""
+    if available.shape != (rows,) or available.dtype != np.bool_ or outside.shape != (rows,):
+        raise InputError(f"{path}: available must be {rows} booleans and outside {rows} "
+                         "numbers")
+    for name, values in (("data", matrix.data), ("lost", lost), ("outside", outside)):
+        if values.dtype.kind != "f" or not np.all(np.isfinite(values)) or \
+                not np.all((values >= 0) & (values <= 1)):
+            raise InputError(f"{path}: {name} must hold finite probabilities in [0, 1]")
+
+
+def load_model_for(path: str | Path, task: Task) -> FiniteMDP:
+    """A model written by ``nsverify abstract`` for exactly this spec (its sha256)."""
+    mdp = load_mdp(path)
+    if mdp.spec_sha256 != task.sha256:
+        raise InputError(f"{path} was built from the spec with sha256 {mdp.spec_sha256}, not "
+                         f"from {task.path} (sha256 {task.sha256})",
+                         hint=f"rebuild it: nsverify abstract {task.path} -o {path}")
+    if (mdp.n_cells, mdp.n_partitions) != (task.state_grid.n_cells,
+                                           task.controller_grid.n_partitions):
+        raise InputError(f"{path}: its grids do not match the spec's")
+    return mdp

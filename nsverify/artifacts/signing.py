@@ -82,7 +82,12 @@ def load_public_key(path: str | Path) -> Any:
     from securesystemslib.signer import SSlibKey  # type: ignore[attr-defined]
 
     try:
-        data = loads_json(read_limited(path, KEY_LIMIT))
+        raw = read_limited(path, KEY_LIMIT)
+        if raw.lstrip().startswith(b"-----BEGIN") and b"PRIVATE KEY" in raw[:100]:
+            raise InputError(f"{path} is a private key, not a public one",
+                             hint=f"pass the public key {path}.pub that nsverify keygen wrote "
+                                  "beside it (and keep the private key private).")
+        data = loads_json(raw)
         if not isinstance(data, dict):
             raise TypeError(f"a public key is a JSON object, not a {type(data).__name__}")
         keyid = data.pop("keyid")
@@ -102,6 +107,18 @@ def sign(payload: bytes, payload_type: str, signer: Any) -> dict[str, Any]:
     return result
 
 
+def _signature_problem(envelope: Any, public_key: Any) -> str:
+    """Why no signature verified, in this project's words, naming the key ids."""
+    signers = sorted({str(sig.keyid) for sig in envelope.signatures.values()})
+    given = str(public_key.keyid)
+    if given not in signers:
+        names = ", ".join(signers) or "no key"
+        return (f"the plan is signed by key {names}, but the public key given has key id "
+                f"{given}")
+    return (f"the signature by key {given} does not match the payload: the plan was changed "
+            "after it was signed, or the signature is corrupt")
+
+
 def open_envelope(envelope: Any, public_key: Any, payload_type: str) -> bytes:
     """Verify the signature, then the payload type; return the payload bytes."""
     from securesystemslib.dsse import Envelope
@@ -113,8 +130,10 @@ def open_envelope(envelope: Any, public_key: Any, payload_type: str) -> bytes:
         raise PlanError(f"signature check failed: the envelope is malformed ({exc})") from None
     try:
         env.verify([public_key], 1)
-    except VerificationError as exc:
-        raise PlanError(f"signature check failed: {exc}") from None
+    except VerificationError:
+        raise PlanError(f"signature check failed: {_signature_problem(env, public_key)}",
+                        hint="verify with the KEY.pub of the key that signed the plan, or "
+                             "re-plan with your key.") from None
     except Exception as exc:
         raise PlanError(f"signature check failed: {type(exc).__name__}: {exc}") from None
     if env.payload_type != payload_type:

@@ -12,7 +12,7 @@ import numpy as np
 from rich.console import Console
 from rich.table import Table
 
-from nsverify.abstraction import build_mdp, require_rows_fit
+from nsverify.abstraction import require_rows_fit
 from nsverify.bounds import Constants, refinement_factor, theorem_constants
 from nsverify.checker.bounds import recompute_bound
 from nsverify.checker.inputs import read_spec
@@ -20,6 +20,7 @@ from nsverify.commands.checker import verified_report
 from nsverify.errors import UsageError
 from nsverify.nn import load_library
 from nsverify.planning import dp_plan, initial_values, task_dfa
+from nsverify.report.console import make_console
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 
@@ -41,10 +42,13 @@ def _down(value: Fraction) -> float:
     return f if Fraction(f) <= value else math.nextafter(f, -math.inf)
 
 
-def _initial(task: Task, bound: Fraction, pairs: dict[int, list[int]]) -> list[dict[str, Any]]:
+def _initial(task: Task, bound: Fraction, pairs: dict[int, list[int]], model: str | None,
+             console: Console) -> list[dict[str, Any]]:
     """V̂_0 per initial cell with the DP restricted to the (q, P) pairs that have verified
     networks (the planner can only activate networks that exist)."""
-    mdp = build_mdp(task, partitions=pairs)
+    from nsverify.commands.plan import symbolic_model
+
+    mdp = symbolic_model(task, pairs, model, console)
     dfa = task_dfa(task)
     labels = task.labelling.cell_letter
     values = initial_values(dp_plan(mdp, dfa, labels, task.horizon), dfa, labels, task.x0)
@@ -118,17 +122,20 @@ def _plan_initial(task: Task, plan_path: str, public_key: str | None, spec: str,
 
 def run_bound(spec: str, library: str, certificate: str, plan: str | None,
               target: float | None, as_json: bool, workers: int = 1,
-              public_key: str | None = None) -> int:
+              public_key: str | None = None, model: str | None = None,
+              no_cache: bool = False) -> int:
     if target is not None and not target > 0:
         raise UsageError(f"--target-epsilon must be positive, got {target}")
     task = load_task(spec)
-    require_rows_fit(task)
+    if model is None and plan is None:
+        require_rows_fit(task)
     load_library(library, task.state_grid, task.controller_grid)
-    report = verified_report(certificate, library, spec, workers)
-    console = Console()
+    console = make_console(stderr=as_json)  # --json keeps stdout for the JSON alone
+    report = verified_report(certificate, library, spec, workers,
+                             mode="refresh" if no_cache else "use", console=console)
     if not report.verified:
         for line in report.failures()[:10]:
-            console.print(f"rejected: {line}", markup=False)
+            console.print(f"rejected: {line}")
         console.print("the certificate does not verify, so no bound is certified")
         return 1
     constants = theorem_constants(task, report.lipschitz, task_dfa(task).n_states)
@@ -140,7 +147,7 @@ def run_bound(spec: str, library: str, certificate: str, plan: str | None,
     pairs = report.verified_pairs()
     initial = _plan_initial(task, plan, public_key, spec, library, certificate,
                             constants.bound_theorem1) if plan else \
-        _initial(task, constants.bound_theorem1, pairs)
+        _initial(task, constants.bound_theorem1, pairs, model, console)
     doc = bound_document(task, constants, initial, checked)
     if target is not None:
         doc["refinement"] = refinement_factor(constants, target)

@@ -3,35 +3,70 @@
 from __future__ import annotations
 
 import contextlib
-from typing import Any
+from typing import Any, Literal
 
 from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
+from nsverify import cache
 from nsverify.checker import InputProblem, Report, check_certificate
 from nsverify.errors import CertificateError, UsageError
 from nsverify.parallel import ordered_map
+from nsverify.report.console import make_console, styled
+from nsverify.report.progress import Reporter
 
-__all__ = ["report_table", "run_check_certificate", "verified_report"]
+__all__ = ["CacheMode", "report_table", "run_check_certificate", "verified_report"]
 
 
-def _pool_map(workers: int) -> Any:
-    """A mapper for the checker's entry jobs: in order, over ``workers`` processes that
-    stop at once on Ctrl-C."""
+CacheMode = Literal["use", "refresh", "off"]
+
+
+def _run_jobs(function: Any, jobs: list[Any], workers: int, console: Console) -> list[Any]:
+    """The entry jobs in order over ``workers`` processes (stopping at once on Ctrl-C),
+    with a progress bar."""
+    out = []
+    with Reporter(console, "checking entries exactly", len(jobs)) as bar, \
+            contextlib.closing(ordered_map(function, jobs, workers)) as results:
+        for verdict in results:
+            out.append(verdict)
+            bar.advance()
+    return out
+
+
+def _mapper(workers: int, console: Console, name: str | None, mode: CacheMode) -> Any:
+    """Run the checker's entry jobs; with ``mode == "use"`` take the verdicts of an
+    earlier identical check from the cache instead (nsverify.cache)."""
     def mapper(function: Any, jobs: list[Any]) -> list[Any]:
-        with contextlib.closing(ordered_map(function, jobs, workers)) as results:
-            return list(results)
+        cached = cache.lookup(name) if name is not None and mode == "use" else None
+        if cached is not None and [(v.q, v.P) for v in cached] == \
+                [(job[0]["q"], job[0]["P"]) for job in jobs]:
+            console.print(f"exact check of the {len(jobs)} entries skipped: this certificate "
+                          f"and library passed it before with this checker version (cache "
+                          f"{cache.cache_dir()}; --no-cache checks again)")
+            return cached
+        verdicts = _run_jobs(function, jobs, workers, console)
+        if name is not None and mode != "off":
+            cache.store(name, verdicts)
+        return verdicts
     return mapper
 
 
 def verified_report(certificate: str, library: str, spec: str | None, workers: int,
-                    use_z3: bool = False) -> Report:
-    """Run the checker; unreadable input becomes a CertificateError (exit status 2)."""
+                    use_z3: bool = False, mode: CacheMode = "refresh",
+                    console: Console | None = None) -> Report:
+    """Run the checker; unreadable input becomes a CertificateError (exit status 2).
+
+    ``mode``: ``"use"`` takes the per-entry verdicts of an earlier identical check from
+    the verification cache, ``"refresh"`` always checks and stores the result, ``"off"``
+    checks without touching the cache.
+    """
     if workers < 1:
         raise UsageError(f"--workers must be at least 1, got {workers}")
+    name = cache.key(certificate, library, use_z3) if mode != "off" else None
+    mapper = _mapper(workers, console or make_console(stderr=True), name, mode)
     try:
-        return check_certificate(certificate, library, spec, use_z3, _pool_map(workers))
+        return check_certificate(certificate, library, spec, use_z3, mapper)
     except InputProblem as exc:
         raise CertificateError(str(exc)) from None
 
@@ -55,11 +90,12 @@ def report_table(report: Report) -> Table:
 
 def run_check_certificate(certificate: str, library: str, spec: str | None, workers: int,
                           use_z3: bool = False) -> int:
-    console = Console()
-    report = verified_report(certificate, library, spec, workers, use_z3)
+    console = make_console()
+    report = verified_report(certificate, library, spec, workers, use_z3, console=console)
     console.print(report_table(report))
     if report.verified:
-        console.print("[green]VERIFIED[/green]: every claim of the certificate holds exactly.")
+        console.print(styled("VERIFIED", "green",
+                             ": every claim of the certificate holds exactly."))
         return 0
     failures = report.failures()
     for line in failures[:30]:

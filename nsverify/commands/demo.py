@@ -22,6 +22,7 @@ from nsverify.commands.dfa import dfa_table
 from nsverify.commands.paths import check_outputs, folder_output
 from nsverify.errors import SpecError
 from nsverify.logic import DFA, compile_dfa
+from nsverify.report.console import make_console, styled
 
 __all__ = ["default_specs_dir", "load_formulas", "run_demo"]
 
@@ -99,7 +100,8 @@ def _pipeline(folder: Path, out: Path, console: Console) -> int:
             continue
         code = main(argv)
         if code != 0:
-            console.print(f"[red]demo step failed[/red]: nsverify {' '.join(argv)} -> {code}")
+            console.print(styled("demo step failed", "red",
+                                 f": nsverify {' '.join(argv)} -> {code}"))
             return code
     console.print(f"demo artifacts are in {out}/ (library, certificate, signed plan, plot)")
     return 0
@@ -108,7 +110,7 @@ def _pipeline(folder: Path, out: Path, console: Console) -> int:
 def run_demo(specs: str | None, out: str = "nsverify-demo") -> int:
     folder = Path(specs) if specs else default_specs_dir()
     check_outputs([], folder_output("--out", out))
-    console = Console()
+    console = make_console()
     rows = []
     for name, text, alphabet in load_formulas(folder / "formulas.toml"):
         start = time.perf_counter()

@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import re
 
-from rich.console import Console
 from rich.table import Table
 
 from nsverify.artifacts import canonical_json, write_atomic
@@ -14,6 +13,7 @@ from nsverify.errors import UsageError
 from nsverify.logic import DFA, compile_dfa, full_alphabet, parse_cosafe
 from nsverify.logic.ast import propositions
 from nsverify.logic.dfa import MAX_FULL_PROPOSITIONS
+from nsverify.report.console import make_console
 
 __all__ = ["dfa_table", "parse_letters", "run_dfa"]
 
@@ -86,7 +86,7 @@ def run_dfa(formula: str, *, json_out: bool, dot_out: bool, props: str | None,
         text = dfa.to_dot()
     else:
         buffer = io.StringIO()
-        Console(file=buffer, width=120).print(dfa_table(dfa))
+        make_console(file=buffer, width=120).print(dfa_table(dfa))
         text = buffer.getvalue()
     if output:
         write_atomic(output, text.encode("utf-8"))

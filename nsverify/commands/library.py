@@ -19,7 +19,6 @@ from typing import Any
 
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
 from nsverify import resources
@@ -35,6 +34,8 @@ from nsverify.commands.paths import (
 from nsverify.errors import Interrupted, UsageError
 from nsverify.nn import Library, load_library, save_library
 from nsverify.parallel import ordered_map
+from nsverify.report.console import make_console
+from nsverify.report.progress import Reporter
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 from nsverify.verify.certify import EntryResult, certify_entry, write_certificate
@@ -119,16 +120,14 @@ def _run(jobs: list[tuple[Any, ...]], workers: int, console: Console, checkpoint
     Ctrl-C stops the workers at once and says how many entries are saved."""
     resumed, done = _resume(checkpoint, header, jobs, console)
     todo = [i for i in range(len(jobs)) if i not in done]
-    with resumed.handle as handle, Progress(
-            "[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn(), console=console, transient=True) as bar, \
+    with resumed.handle as handle, Reporter(console, "certifying networks", len(jobs),
+                                             len(done)) as bar, \
             contextlib.closing(ordered_map(_job, [jobs[i] for i in todo], workers)) as outcomes:
-        job = bar.add_task("networks", total=len(jobs), completed=len(done))
         try:
             for i, result in zip(todo, outcomes, strict=True):
                 _append(handle, i, result)
                 done[i] = result
-                bar.advance(job)
+                bar.advance()
         except KeyboardInterrupt:
             raise Interrupted(f"interrupted; {len(done)} entries saved, re-run to resume") \
                 from None
@@ -185,7 +184,7 @@ def run_check_library(library_path: str, spec_path: str, do_project: bool, outpu
                   [*folder_output("-o", output, LIBRARY_FILES if do_project else ()),
                    *file_output("--certificate", cert),
                    *file_output("--certificate (its checkpoint)", checkpoint)])
-    console = Console()
+    console = make_console()
     task = load_task(spec_path)
     library = load_library(library_path, task.state_grid, task.controller_grid)
     start = time.perf_counter()
@@ -194,7 +193,7 @@ def run_check_library(library_path: str, spec_path: str, do_project: bool, outpu
     results = _run(_jobs(task, library, do_project), workers, console, checkpoint,
                    _checkpoint_header(library, task, do_project))
     final = _repaired(library, results, task, output) if do_project and output else library
-    options = {"project": do_project, "workers": workers}
+    options = {"project": do_project}  # what influences the result (not --workers)
     write_certificate(cert, [r.record for r in results], final.sha256, final.grids_sha256,
                       options)
     checkpoint.unlink(missing_ok=True)
@@ -243,6 +242,7 @@ def run_random_library(spec_path: str, output: str, hidden: str, entries: int | 
         pairs = sorted((int(r // ctrl.n_partitions), int(r % ctrl.n_partitions)) for r in picked)
     pairs_out, nets = random_library(grid, ctrl, sizes, pairs, seed)
     lib = save_library(output, grid, ctrl, pairs_out, nets, spec_sha256=task.sha256)
-    Console().print(f"wrote {len(lib)} networks ({task.n}-{'-'.join(map(str, sizes))}-{task.m}) "
-                    f"to {output}; library sha256 {lib.sha256}")
+    shape = f"{task.n}-{'-'.join(map(str, sizes))}-{task.m}"
+    make_console().print(f"wrote {len(lib)} networks ({shape}) to {output}; library sha256 "
+                         f"{lib.sha256}")
     return 0

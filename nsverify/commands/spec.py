@@ -8,11 +8,12 @@ from pathlib import Path
 
 import numpy as np
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeElapsedColumn
 from rich.table import Table
 
 from nsverify.abstraction import FiniteMDP, KernelOptions, build_mdp, save_mdp
 from nsverify.commands.paths import check_outputs, file_output, spec_inputs
+from nsverify.report.console import make_console, warn
+from nsverify.report.progress import Reporter
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, load_task
 
@@ -44,11 +45,11 @@ def spec_summary(task: Task) -> Table:
 
 def _print_warnings(console: Console, task: Task) -> None:
     for warning in task.warnings:
-        console.print(f"[yellow]warning:[/yellow] {warning}", highlight=False)
+        warn(console, warning)
 
 
 def run_spec_check(path: str) -> int:
-    console = Console()
+    console = make_console()
     task = load_task(path)
     _print_warnings(console, task)
     console.print(spec_summary(task))
@@ -74,16 +75,14 @@ def _mdp_summary(task: Task, mdp: FiniteMDP, seconds: float, output: str | None)
 
 def run_abstract(path: str, output: str | None, truncation: float) -> int:
     check_outputs(spec_inputs(path), file_output("-o", output))
-    console = Console(stderr=False)
+    console = make_console()
     task = load_task(path)
     _print_warnings(console, task)
     options = KernelOptions(truncation=truncation)
     total = task.state_grid.n_cells * task.controller_grid.n_partitions
     start = time.perf_counter()
-    with Progress("[progress.description]{task.description}", BarColumn(), MofNCompleteColumn(),
-                  TimeElapsedColumn(), console=console, transient=True) as bar:
-        job = bar.add_task("t-hat rows", total=total)
-        mdp = build_mdp(task, options=options, progress=lambda k: bar.advance(job, k))
+    with Reporter(console, "building Σ̂ rows", total) as bar:
+        mdp = build_mdp(task, options=options, progress=bar.advance)
     seconds = time.perf_counter() - start
     if output:
         save_mdp(mdp, Path(output))

@@ -27,13 +27,6 @@ from pathlib import Path
 from typing import Any
 
 from rich.console import Console
-from rich.progress import (
-    BarColumn,
-    MofNCompleteColumn,
-    Progress,
-    TimeElapsedColumn,
-    TimeRemainingColumn,
-)
 from rich.table import Table
 
 from nsverify import __version__
@@ -42,6 +35,8 @@ from nsverify.commands.checkpoint import open_checkpoint
 from nsverify.commands.paths import check_outputs, file_input, folder_output, spec_inputs
 from nsverify.errors import Interrupted, UsageError
 from nsverify.parallel import ordered_map
+from nsverify.report.console import make_console
+from nsverify.report.progress import Reporter
 from nsverify.report.tables import quantity_table
 from nsverify.spec import Task, TrainingConfig, load_task
 from nsverify.training.formal import PairResult, TrainOptions, chunks, train_chunk
@@ -51,7 +46,6 @@ __all__ = ["TRAINING_FORMAT", "run_train", "select_pairs"]
 CHECKPOINT_FORMAT = "nsverify-train-checkpoint/1"
 TRAINING_FORMAT = "nsverify-training/1"
 MEMBERS = ("manifest.json", "weights.safetensors", "certificate.json", "training.json")
-PLAIN_EVERY = 5.0  # seconds between plain progress lines (off a terminal)
 
 
 def _validate(workers: int, episodes: int | None, device: str) -> None:
@@ -156,45 +150,6 @@ def _accept(parts: Sequence[list[tuple[int, int]]]) -> Any:
     return accept
 
 
-class _Reporter:
-    """A progress bar with ETA on a terminal, otherwise a plain line at most every
-    ``PLAIN_EVERY`` seconds and one at the end."""
-
-    def __init__(self, console: Console, total: int, done: int) -> None:
-        self.console, self.total, self.done, self.start_done = console, total, done, done
-        self.start = self.last = time.perf_counter()
-        self.bar: Progress | None = None
-        if console.is_terminal:
-            self.bar = Progress("[progress.description]{task.description}", BarColumn(),
-                                MofNCompleteColumn(), TimeElapsedColumn(), "ETA",
-                                TimeRemainingColumn(), console=console, transient=True)
-            self.job = self.bar.add_task("training networks", total=total, completed=done)
-
-    def __enter__(self) -> _Reporter:
-        if self.bar is not None:
-            self.bar.__enter__()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(None, None, None)
-
-    def advance(self, count: int) -> None:
-        self.done += count
-        if self.bar is not None:
-            self.bar.advance(self.job, count)
-            return
-        now = time.perf_counter()
-        if now - self.last < PLAIN_EVERY and self.done < self.total:
-            return
-        self.last = now
-        elapsed = now - self.start
-        rate = (self.done - self.start_done) / max(elapsed, 1e-9)
-        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
-        self.console.print(f"trained {self.done}/{self.total} networks, {elapsed:.1f} s "
-                           f"elapsed, ETA {eta:.0f} s", highlight=False)
-
-
 def _train_all(task: Task, parts: list[list[tuple[int, int]]], config: TrainingConfig,
                options: TrainOptions, workers: int, checkpoint: Path, header: dict[str, Any],
                console: Console) -> list[PairResult]:
@@ -208,7 +163,7 @@ def _train_all(task: Task, parts: list[list[tuple[int, int]]], config: TrainingC
     todo = [i for i in range(len(parts)) if i not in done]
     jobs = [(task, parts[i], config, options) for i in todo]
     total = sum(map(len, parts))
-    with resumed.handle as handle, _Reporter(console, total, total - sum(
+    with resumed.handle as handle, Reporter(console, "training networks", total, total - sum(
             len(parts[i]) for i in todo)) as report, \
             contextlib.closing(ordered_map(train_chunk, jobs, workers)) as outcomes:
         try:
@@ -323,7 +278,7 @@ def run_train(spec: str, output: str, tasks: Sequence[str], pairs: str | None,
     checkpoint = out.parent / f"{out.name}.checkpoint"
     mode = pairs or ("used" if tasks else "all")
     _check_paths(spec, tasks, mode, out, checkpoint, resume, force)
-    console = Console()
+    console = make_console()
     task = load_task(spec)
     config = _config(task, episodes)
     training = _tasks(task, tasks)

@@ -18,8 +18,9 @@ cell, faces and corners included, not only almost everywhere.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from dataclasses import dataclass
+import difflib
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -28,8 +29,8 @@ from nsverify.geometry.boxes import Box, inside_union
 from nsverify.geometry.grid import StateGrid
 from nsverify.logic import ast
 
-__all__ = ["Labelling", "cells_inside", "cells_meeting", "initial_cells", "label_cells",
-           "polarities"]
+__all__ = ["Labelling", "cells_inside", "cells_meeting", "did_you_mean", "initial_cells",
+           "label_cells", "polarities"]
 
 POSITIVE, NEGATIVE, BOTH = "positive", "negative", "both"
 
@@ -42,6 +43,7 @@ class Labelling:
     cell_letter: np.ndarray
     polarity: tuple[tuple[str, str], ...]
     counts: tuple[tuple[str, int], ...]
+    coverage: tuple[tuple[str, int, int], ...] = ()  # (name, cells inside, cells meeting)
 
     def letter(self, q: int) -> frozenset[str]:
         return self.letters[int(self.cell_letter[q])]
@@ -130,17 +132,31 @@ def label_cells(grid: StateGrid, regions: dict[str, Sequence[Box]], formula: ast
     """The sound labelling of every cell for the propositions of ``formula``."""
     pol = polarities(formula)
     masks: dict[str, np.ndarray] = {}
+    coverage = []
     for name, polarity in pol.items():
         if name not in regions:
             raise SpecError(f"{where}: the formula uses proposition {name!r}, which "
-                            f"[propositions] does not define",
+                            f"[propositions] does not define{did_you_mean(name, regions)}",
                             hint=f"add {name} = [{{ lower = [...], upper = [...] }}].")
         inside = cells_inside(grid, regions[name])
         meets = cells_meeting(grid, regions[name])
         if polarity == BOTH and np.any(meets & ~inside):
             raise _misaligned(grid, name, inside, meets, where)
         masks[name] = meets if polarity == NEGATIVE else inside
-    return _letters(pol, masks, grid.n_cells)
+        coverage.append((name, int(inside.sum()), int(meets.sum())))
+    return replace(_letters(pol, masks, grid.n_cells), coverage=tuple(coverage))
+
+
+def did_you_mean(name: str, known: Iterable[str]) -> str:
+    """``"; did you mean 'goal'?"`` for a close match among ``known``, else ``""``.
+
+    >>> did_you_mean("gaol", ["goal", "obs"])
+    "; did you mean 'goal'?"
+    """
+    close = difflib.get_close_matches(name, list(known), n=3, cutoff=0.6)
+    if not close:
+        return ""
+    return "; did you mean " + " or ".join(repr(c) for c in close) + "?"
 
 
 def _letters(pol: dict[str, str], masks: dict[str, np.ndarray], n_cells: int) -> Labelling:

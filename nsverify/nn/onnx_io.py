@@ -43,20 +43,70 @@ def export_onnx(net: ReluNetwork, path: str | Path) -> None:
     write_atomic(path, model.SerializeToString())
 
 
-def _gemm(node: Any, init: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _gemm(node: Any, init: dict[str, np.ndarray], where: str) -> tuple[np.ndarray, np.ndarray]:
     attrs = {a.name: a for a in node.attribute}
+    if len(node.input) != 3 or node.input[1] not in init or node.input[2] not in init:
+        raise LibraryError(f"{where}: Gemm node {node.name!r} needs constant weight and bias "
+                           "initialisers")
     w = init[node.input[1]]
     trans_b = attrs["transB"].i if "transB" in attrs else 0
     if "transA" in attrs and attrs["transA"].i:
-        raise LibraryError("ONNX Gemm with transA = 1 is not supported")
+        raise LibraryError(f"{where}: ONNX Gemm with transA = 1 is not supported")
     for name in ("alpha", "beta"):
         if name in attrs and attrs[name].f != 1.0:
-            raise LibraryError(f"ONNX Gemm with {name} != 1 is not supported")
+            raise LibraryError(f"{where}: ONNX Gemm with {name} != 1 is not supported")
     return (w if trans_b else w.T), init[node.input[2]].reshape(-1)
 
 
+class _Chain:
+    """Walks the graph as a chain input -> (linear, Relu)* -> linear -> output; after a
+    linear layer (``relu_ok``) only a Relu or the end may follow, so two linear layers never
+    meet without the ReLU the network semantics puts between them."""
+
+    def __init__(self, where: str, first: str) -> None:
+        self.where, self.current, self.relu_ok = where, first, False
+        self.layers: list[tuple[np.ndarray, np.ndarray]] = []
+        self.pending: tuple[np.ndarray, str] | None = None
+
+    def consume(self, node: Any, name: str) -> None:
+        if name != self.current:
+            raise LibraryError(f"{self.where}: node {node.name or node.op_type!r} reads "
+                               f"{name!r}, not the previous output {self.current!r}: only a "
+                               "chain of Gemm / MatMul+Add and Relu layers is accepted")
+        self.current = node.output[0]
+
+    def step(self, node: Any, init: dict[str, np.ndarray]) -> None:
+        kind = node.op_type
+        if kind in ("Gemm", "MatMul") and self.pending is None and not self.relu_ok:
+            self.consume(node, node.input[0])
+            if kind == "Gemm":
+                self.layers.append(_gemm(node, init, self.where))
+                self.relu_ok = True
+            elif node.input[1] in init:
+                self.pending = (init[node.input[1]].T, node.output[0])
+            else:
+                raise LibraryError(f"{self.where}: MatMul needs a constant weight initialiser")
+        elif kind == "Add" and self.pending is not None:
+            bias = next((i for i in node.input if i in init), None)
+            if bias is None or self.pending[1] not in node.input:
+                raise LibraryError(f"{self.where}: Add must add a constant bias to the MatMul")
+            self.consume(node, self.pending[1])
+            self.layers.append((self.pending[0], init[bias].reshape(-1)))
+            self.pending, self.relu_ok = None, True
+        elif kind == "Relu" and self.relu_ok and self.pending is None:
+            self.consume(node, node.input[0])
+            self.relu_ok = False
+        elif kind in ("Flatten", "Reshape") and not self.layers and self.pending is None:
+            self.consume(node, node.input[0])
+        else:
+            raise LibraryError(f"{self.where}: ONNX operator {kind!r} is not supported here",
+                               hint="only Gemm / MatMul+Add layers with Relu between them "
+                                    "are accepted (VNN-COMP conventions).")
+
+
 def import_onnx(path: str | Path) -> ReluNetwork:
-    """Read a Gemm/MatMul+Add/Relu ONNX model back into a :class:`ReluNetwork`."""
+    """Read a Gemm/MatMul+Add/Relu ONNX chain back into a :class:`ReluNetwork` (float32
+    weights are widened exactly to float64; the float64 network is what is certified)."""
     import onnx
     from onnx import numpy_helper
 
@@ -64,18 +114,20 @@ def import_onnx(path: str | Path) -> ReluNetwork:
         model = onnx.load(str(path))
     except Exception as exc:
         raise LibraryError(f"cannot read the ONNX model {path}: {exc}") from None
-    init = {t.name: numpy_helper.to_array(t).astype(np.float64) for t in model.graph.initializer}
-    layers: list[tuple[np.ndarray, np.ndarray]] = []
-    pending: np.ndarray | None = None
-    for node in model.graph.node:
-        if node.op_type == "Gemm":
-            layers.append(_gemm(node, init))
-        elif node.op_type == "MatMul":
-            pending = init[node.input[1]].T
-        elif node.op_type == "Add" and pending is not None:
-            layers.append((pending, init[node.input[1]].reshape(-1)))
-            pending = None
-        elif node.op_type not in ("Relu", "Flatten", "Reshape"):
-            raise LibraryError(f"{path}: ONNX operator {node.op_type!r} is not supported",
-                               hint="only Gemm / MatMul+Add layers with Relu are accepted.")
-    return ReluNetwork(tuple(w for w, _ in layers), tuple(b for _, b in layers))
+    graph = model.graph
+    init = {t.name: numpy_helper.to_array(t).astype(np.float64) for t in graph.initializer}
+    inputs = [i.name for i in graph.input if i.name not in init]
+    if len(inputs) != 1 or len(graph.output) != 1:
+        raise LibraryError(f"{path}: the model must have one input and one output, it has "
+                           f"{len(inputs)} and {len(graph.output)}")
+    chain = _Chain(str(path), inputs[0])
+    for node in graph.node:
+        chain.step(node, init)
+    if chain.pending is not None or not chain.layers or not chain.relu_ok or \
+            chain.current != graph.output[0].name:
+        raise LibraryError(f"{path}: the graph does not end with a linear layer producing "
+                           f"its output {graph.output[0].name!r}")
+    try:
+        return ReluNetwork(tuple(w for w, _ in chain.layers), tuple(b for _, b in chain.layers))
+    except ValueError as exc:
+        raise LibraryError(f"{path}: the layers do not fit together: {exc}") from None

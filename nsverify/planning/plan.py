@@ -59,6 +59,7 @@ class Plan:
     policy: np.ndarray  # [H, N, Z]
     values: np.ndarray  # [N, Z]
     bound: dict[str, Any]
+    options: dict[str, Any] = field(default_factory=dict)  # the producer's options
 
     def start_states(self, cells: np.ndarray) -> np.ndarray:
         """The DFA states ``δ(s0, L̂(q0))`` of runs that start in ``cells``."""
@@ -167,7 +168,8 @@ def _plan(doc: dict[str, Any]) -> Plan:
             int(dfa["initial"]), frozenset(int(s) for s in dfa["accepting"]),
             np.asarray(dfa["delta"], dtype=np.int64), decode_array(doc["labels"], "labels"),
             int(doc["horizon"]), decode_array(doc["policy"], "policy"),
-            decode_array(doc["values"], "values"), dict(doc.get("bound") or {}))
+            decode_array(doc["values"], "values"), dict(doc.get("bound") or {}),
+            dict(doc["producer"].get("options") or {}))
     except (KeyError, TypeError, ValueError) as exc:
         raise PlanError(f"payload check failed: missing or malformed field ({exc})") from None
     if plan.values.ndim != 2 or plan.horizon < 1:

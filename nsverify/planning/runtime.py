@@ -9,6 +9,7 @@ the plan's sound cell labels -- exactly the labels the DP planned with.  Only a
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -21,13 +22,22 @@ from nsverify.planning.plan import Plan, VerifiedPlan
 __all__ = ["ComposedPlanner"]
 
 
+Transfer = Callable[[list[tuple[int, int]]], dict[tuple[int, int], ReluNetwork]]
+
+
 @dataclass
 class ComposedPlanner:
+    """The runtime of Alg. 5.  ``transfer`` (optional) supplies networks for pairs the
+    plan selects but the library lacks -- certified before they are returned (see
+    ``nsverify simulate --transfer``); without it such a pair is a PlanError."""
+
     verified: VerifiedPlan
     library: Library
     grid: StateGrid
+    transfer: Transfer | None = None
     _index: dict[tuple[int, int], int] = field(default_factory=dict)
-    _nets: dict[int, ReluNetwork] = field(default_factory=dict)
+    _nets: dict[tuple[int, int], ReluNetwork] = field(default_factory=dict)
+    _live: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))
 
     def __post_init__(self) -> None:
         if not isinstance(self.verified, VerifiedPlan):
@@ -37,6 +47,7 @@ class ComposedPlanner:
             raise PlanError("library hash check failed: the runtime library is not the "
                             "plan's library")
         self._index = self.library.index()
+        self._live = _can_accept(self.plan)
 
     @property
     def plan(self) -> Plan:
@@ -45,25 +56,38 @@ class ComposedPlanner:
     def accepting(self, s: np.ndarray) -> np.ndarray:
         return np.isin(s, list(self.plan.accepting))
 
+    def dead(self, s: np.ndarray) -> np.ndarray:
+        """DFA states from which no word reaches acceptance: the run has failed."""
+        return ~self._live[s]
+
     def start(self, x: np.ndarray) -> np.ndarray:
         """Initial DFA states δ(s0, L̂(abs(x0)))."""
         return self.plan.start_states(self.grid.abs(x))
 
     def network(self, q: int, p: int) -> ReluNetwork:
-        i = self._index.get((q, p))
-        if i is None:
-            raise PlanError(f"the plan selects NN_(q={q}, P={p}), which the library does not "
-                            "contain (transfer training is not available in this version)")
-        if i not in self._nets:
-            self._nets[i] = self.library.network(i)
-        return self._nets[i]
+        if (q, p) not in self._nets:
+            i = self._index.get((q, p))
+            if i is None:
+                raise PlanError(f"the plan selects NN_(q={q}, P={p}), which the library does "
+                                "not contain",
+                                hint="plan over the library's pairs only (the default), or "
+                                     "run simulate --transfer to train missing networks.")
+            self._nets[(q, p)] = self.library.network(i)
+        return self._nets[(q, p)]
+
+    def _fill(self, pairs: set[tuple[int, int]]) -> None:
+        missing = sorted(p for p in pairs if p not in self._index and p not in self._nets)
+        if missing and self.transfer is not None:
+            self._nets.update(self.transfer(missing))
 
     def control(self, x: np.ndarray, s: np.ndarray, k: int) -> np.ndarray:
-        """Inputs [E, m] for states x [E, n] in DFA states s (none accepting) at step k."""
+        """Inputs [E, m] for states x [E, n] in live DFA states s at step k."""
         q = self.grid.abs(x)
         p = self.plan.policy[k, q, s]
+        pairs = set(zip(q.tolist(), p.tolist(), strict=True))
+        self._fill(pairs)
         u = np.zeros((len(x), self.library.manifest["architecture"]["outputs"]))
-        for qi, pi in set(zip(q.tolist(), p.tolist(), strict=True)):
+        for qi, pi in pairs:
             rows = (q == qi) & (p == pi)
             u[rows] = self.network(qi, pi)(x[rows])
         return u
@@ -75,3 +99,14 @@ class ComposedPlanner:
         out = s.copy()
         out[inside] = self.plan.delta[s[inside], self.plan.labels[q[inside]]]
         return out
+
+
+def _can_accept(plan: Plan) -> np.ndarray:
+    """Boolean [Z]: the DFA states from which some letter sequence reaches acceptance."""
+    good = np.zeros(plan.delta.shape[0], dtype=bool)
+    good[list(plan.accepting)] = True
+    while True:
+        grown = good | good[plan.delta].any(axis=1)
+        if np.array_equal(grown, good):
+            return good
+        good = grown

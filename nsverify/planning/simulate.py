@@ -9,6 +9,7 @@ plan's sound cell labels): the run satisfies φ iff that DFA accepts within H st
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,8 +49,12 @@ def true_letters(task: Task, x: np.ndarray, props: tuple[str, ...]) -> np.ndarra
     return mask
 
 
-def simulate(task: Task, runtime: ComposedPlanner, episodes: int, seed: int) -> Simulation:
-    """``episodes`` closed-loop runs of the true kernel under the runtime's verified plan."""
+def simulate(task: Task, runtime: ComposedPlanner, episodes: int, seed: int,
+             progress: Callable[[int], None] | None = None) -> Simulation:
+    """``episodes`` closed-loop runs of the true kernel under the runtime's verified plan
+    (``progress(1)`` after each of the H steps).  A run stops when it leaves X, when the
+    plan's DFA accepts, or when the plan's DFA reaches a state that cannot accept (the
+    run has failed; success is still judged on the true labels)."""
     plan = runtime.plan
     rng = np.random.default_rng(seed)
     grid, n = task.state_grid, task.n
@@ -68,6 +73,9 @@ def simulate(task: Task, runtime: ComposedPlanner, episodes: int, seed: int) -> 
     alive = np.ones(episodes, dtype=bool)
     success = t_accept[t].copy()
     for k in range(plan.horizon):
+        if progress is not None:
+            progress(1)
+        alive &= ~runtime.dead(s)  # a run in a DFA state that cannot accept has failed
         active = alive & ~success & ~runtime.accepting(s)
         if not active.any():
             break

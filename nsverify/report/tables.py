@@ -1,10 +1,21 @@
-"""Summary tables printed at the end of long commands."""
+"""Summary tables printed at the end of long commands, and the lines that go with them."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
+import numpy as np
+from rich.console import Console
 from rich.table import Table
 
-__all__ = ["quantity_table"]
+from nsverify.geometry import StateGrid
+from nsverify.report.console import warn
+
+__all__ = ["REMINDER", "cell_text", "quantity_table", "value_table", "warn_below_p"]
+
+REMINDER = ("V̂_0 is the abstract model's value (cell centres, centre controllers), not a "
+            "guarantee about the robot; the guaranteed bound is V̂_0 minus the Theorem 1 "
+            "bound (see docs/guarantees.md).")
 
 
 def quantity_table(title: str) -> Table:
@@ -13,3 +24,46 @@ def quantity_table(title: str) -> Table:
     table.add_column("quantity")
     table.add_column("value", justify="right")
     return table
+
+
+def cell_text(grid: StateGrid, q: int) -> str:
+    """The cell's set as ``abs`` defines it: ``[l, u)`` per axis, ``[l, u]`` for the last
+    cell of a non-periodic axis.
+
+    >>> cell_text(StateGrid((0.0, 0.0), (1.0, 2.0), (2, 2), (False, True)), 3)
+    '[0.5, 1] × [1, 2)'
+    """
+    lo, hi = grid.cell_bounds(q)
+    index = grid.unravel(q)[0]
+    parts = []
+    for d in range(grid.n):
+        closed = index[d] == grid.cells[d] - 1 and not grid.periodic[d]
+        parts.append(f"[{lo[0, d]:.4g}, {hi[0, d]:.4g}{']' if closed else ')'}")
+    return " × ".join(parts)
+
+
+def value_table(grid: StateGrid, cells: np.ndarray, values: np.ndarray, probability: float,
+                bound: float | None, title: str, limit: int = 20) -> Table:
+    """Per initial cell: its coordinates, V̂_0, V̂_0 - bound (or "vacuous") and the
+    margin to p; the worst cells first, at most ``limit`` rows."""
+    table = Table(title=title)
+    for name in ("cell", "coordinates", "V̂_0", "V̂_0 - bound", "V̂_0 - p"):
+        table.add_column(name, justify="left" if name == "coordinates" else "right")
+    order = np.argsort(values, kind="stable")[:limit]
+    for i in order.tolist():
+        low = "not certified" if bound is None else \
+            ("vacuous" if bound >= 1 else f"{values[i] - bound:.4g}")
+        table.add_row(str(int(cells[i])), cell_text(grid, int(cells[i])), f"{values[i]:.6f}",
+                      low, f"{values[i] - probability:+.4f}")
+    if len(values) > limit:
+        table.caption = f"the {limit} lowest of {len(values)} initial cells"
+    return table
+
+
+def warn_below_p(console: Console, values: Sequence[float], probability: float,
+                 what: str = "V̂_0") -> None:
+    """A warning when the smallest planned value falls short of the required p."""
+    worst = float(min(values))
+    if worst < probability:
+        warn(console, f"the smallest {what} over the initial cells, {worst:.4f}, is below "
+                      f"the required p = {probability} (margin {worst - probability:+.4f})")

@@ -20,6 +20,7 @@ from nsverify.artifacts import read_limited, sha256_hex
 from nsverify.artifacts.strict import StrictError, loads_toml
 from nsverify.errors import FormulaError, SpecError
 from nsverify.geometry import Box, ControllerGrid, StateGrid, initial_cells, label_cells
+from nsverify.geometry.labelling import did_you_mean
 from nsverify.logic import ast, parse_cosafe
 from nsverify.spec.model import BUILTIN_MODELS, Dynamics, GPConfig, Task, TrainingConfig
 
@@ -45,7 +46,8 @@ class _Where:
             raise self.error(key, f"must be a table, got {raw!r}")
         unknown = sorted(set(raw) - allowed)
         if unknown:
-            raise self.error(key, f"has unknown key(s) {unknown}",
+            guess = "".join(did_you_mean(str(u), allowed) for u in unknown)
+            raise self.error(key, f"has unknown key(s) {unknown}{guess}",
                              hint=f"allowed keys: {', '.join(sorted(allowed))}.")
         missing = sorted(required - set(raw))
         if missing:
@@ -287,6 +289,7 @@ def loads_task(text: str, path: str = "<spec>", data: bytes | None = None) -> Ta
     labelling = label_cells(grid, dict(props), formula, where=path)
     x0, warnings = initial_cells(grid, task["initial"], where=path)
     warnings += _horizon_warning(path, formula, task["horizon"])
+    warnings += _labelling_warnings(path, grid, dict(props), labelling)
     warnings += [f"{path}: [propositions].{name} is defined but the formula does not use it"
                  for name, _ in props if name not in ast.propositions(formula)]
     return Task(
@@ -360,6 +363,58 @@ def _probe_cost(w: _Where, cost: str, grid: StateGrid, ctrl: ControllerGrid) -> 
         build_cost(cost)(z, kappa(z, ctrl.center(0)))
     except SpecError as err:
         raise SpecError(f"{w.path}: {err.message}", hint=err.hint) from None
+
+
+def _outside_x(grid: StateGrid, box: Box) -> list[int]:
+    """Axes on which ``box`` reaches beyond X."""
+    return [d for d in range(grid.n)
+            if box.lower[d] < grid.lower[d] or box.upper[d] > grid.upper[d]]
+
+
+def _union_volume(grid: StateGrid, boxes: tuple[Box, ...]) -> float | None:
+    """The volume of the union of ``boxes`` inside X, by coordinate compression (None if
+    the arrangement is too large to cut, e.g. many boxes in many dimensions)."""
+    clipped = [(np.maximum(b.lower, grid.lower), np.minimum(b.upper, grid.upper)) for b in boxes]
+    clipped = [(lo, hi) for lo, hi in clipped if np.all(lo < hi)]
+    if not clipped:
+        return 0.0
+    cuts = [np.unique([v for lo, hi in clipped for v in (lo[d], hi[d])]) for d in range(grid.n)]
+    if math.prod(len(c) - 1 for c in cuts) > 200_000:
+        return None
+    mids = np.stack(np.meshgrid(*[(c[:-1] + c[1:]) / 2 for c in cuts], indexing="ij"), -1)
+    sizes = np.prod(np.stack(np.meshgrid(*[np.diff(c) for c in cuts], indexing="ij"), -1), -1)
+    covered = np.zeros(sizes.shape, dtype=bool)
+    for lo, hi in clipped:
+        covered |= np.all((mids >= lo) & (mids <= hi), axis=-1)
+    return float(sizes[covered].sum())
+
+
+def _labelling_warnings(path: str, grid: StateGrid, regions: dict[str, tuple[Box, ...]],
+                        labelling: Any) -> list[str]:
+    """Surprising labelling outcomes, each naming the proposition and the cell counts: a
+    proposition that labels no cell, a region the sound labelling enlarges or shrinks by
+    more than rounding (compared with its volume in cells), and boxes clipped by X."""
+    polarity = dict(labelling.polarity)
+    cell = float(np.prod(grid.widths))
+    out = []
+    for name, inside, meets in labelling.coverage:
+        where = f"{path}: [propositions].{name} ({polarity[name]} polarity)"
+        labelled = meets if polarity[name] == "negative" else inside
+        volume = _union_volume(grid, regions[name])
+        cells = None if volume is None else volume / cell
+        if labelled == 0:
+            out.append(f"{where} labels no cell: no cell lies wholly inside its boxes, so the "
+                       "planner can never see it hold; enlarge the boxes or refine the grid")
+        elif cells is not None and abs(labelled - cells) > 0.05 * cells + 0.5:
+            change = "enlarges" if labelled > cells else "shrinks"
+            out.append(f"{where}: its boxes cover about {cells:.1f} cells' volume; the sound "
+                       f"labelling {change} it to {labelled} cells (negative: every cell that "
+                       "meets a box, faces included; positive: only cells wholly inside)")
+        for i, box in enumerate(regions[name]):
+            if axes := _outside_x(grid, box):
+                out.append(f"{where}: box {i} reaches outside X on axis {axes}; only its part "
+                           "inside X is ever visited (clipped)")
+    return out
 
 
 def _horizon_warning(path: str, formula: ast.Formula, horizon: int) -> list[str]:

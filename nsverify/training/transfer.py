@@ -30,7 +30,7 @@ from __future__ import annotations
 import json
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -51,8 +51,8 @@ from nsverify.training.formal import (
 from nsverify.training.ppo import fold, training_layers
 from nsverify.verify.certify import certify_entry, write_certificate
 
-__all__ = ["Transfer", "missing_pairs", "nearest", "reachable_entries", "transfer_missing",
-           "used_pairs", "write_library"]
+__all__ = ["RuntimeTransfer", "Transfer", "missing_pairs", "nearest", "reachable_entries",
+           "transfer_missing", "transfer_networks", "used_pairs", "write_library"]
 
 
 def _live(dfa: DFA) -> np.ndarray:
@@ -191,6 +191,37 @@ def _certificate(path: Path, records: Sequence[dict[str, Any]], lib: Library,
     write_certificate(str(path), records, lib.sha256, lib.grids_sha256, options)
 
 
+def transfer_networks(library: Library, task: Task, missing: Sequence[tuple[int, int]],
+                      episodes: int = 80, alpha1: float = 1.0, alpha2: float = 1.0,
+                      options: TrainOptions | None = None,
+                      config: TrainingConfig | None = None) -> list[PairResult]:
+    """Alg. 5's training for the pairs of ``missing`` that ``library`` lacks: each starts
+    from its nearest trained network by Dist, is fine-tuned, projected and certified."""
+    todo = sorted({(int(q), int(p)) for q, p in missing} - set(library.entries))
+    if not todo:
+        return []
+    config = replace(config or task.training, episodes=episodes)
+    entries = library.entries
+    src = [entries[nearest(entries, t, task.state_grid, task.controller_grid, alpha1, alpha2)]
+           for t in todo]
+    index = library.index()
+    start_nets = _moved([library.network(index[s]) for s in src], src, todo, task)
+    return formal_train(task, todo, config, options or TrainOptions(), start=start_nets,
+                        stream=STREAM_TRANSFER, rounds=1, sources=src)
+
+
+def _write_version(library: Library, task: Task, added: Sequence[PairResult], output: Path,
+                   certificate: str | Path | None, record: dict[str, Any]) -> Library:
+    """The new library version: the old networks unchanged plus the added ones."""
+    nets = [library.network(i) for i in range(len(library))] + \
+        [r.network for r in added if r.network is not None]
+    records = _old_records(library, task, certificate) + \
+        [r.record for r in added if r.record is not None]
+    output.mkdir(parents=True)
+    return write_library(output, task, [*library.entries, *((r.q, r.p) for r in added)], nets,
+                         records, record)
+
+
 def transfer_missing(library: Library, task: Task, missing: Sequence[tuple[int, int]],
                      output: str | Path, certificate: str | Path | None = None,
                      episodes: int = 80, alpha1: float = 1.0, alpha2: float = 1.0,
@@ -204,30 +235,66 @@ def transfer_missing(library: Library, task: Task, missing: Sequence[tuple[int, 
     if out.exists():
         raise UsageError(f"{out} exists; the new library version needs a new folder",
                          hint="the input library is never modified; choose another path.")
-    have = set(library.entries)
-    todo = sorted({(int(q), int(p)) for q, p in missing} - have)
     options = options or TrainOptions()
-    config = replace(config or task.training, episodes=episodes)
-    entries = library.entries
-    src = [entries[nearest(entries, t, task.state_grid, task.controller_grid, alpha1, alpha2)]
-           for t in todo]
-    index = library.index()
-    results = []
-    if todo:
-        start_nets = _moved([library.network(index[s]) for s in src], src, todo, task)
-        results = formal_train(task, todo, config, options, start=start_nets,
-                               stream=STREAM_TRANSFER, rounds=1, sources=src)
+    results = transfer_networks(library, task, missing, episodes, alpha1, alpha2, options,
+                                config)
     added = [r for r in results if r.network is not None and r.record is not None]
-    nets = [library.network(i) for i in range(len(library))] + \
-        [r.network for r in added if r.network is not None]
-    records = _old_records(library, task, certificate) + \
-        [r.record for r in added if r.record is not None]
     record = {"command": "transfer", "episodes": episodes, "alpha1": alpha1, "alpha2": alpha2,
               "base_library_sha256": library.sha256, **options.record()}
-    out.mkdir(parents=True)
-    lib = write_library(out, task, [*entries, *((r.q, r.p) for r in added)], nets, records,
-                        record)
+    lib = _write_version(library, task, added, out, certificate, record)
     return Transfer(lib, out / "certificate.json", tuple(added),
                     tuple(r for r in results if not r.certified),
                     time.perf_counter() - began)
 
+
+def _checked_by_the_checker(task: Task, result: PairResult) -> str | None:
+    """None if the trusted checker verifies the pair's certificate entry, else why not."""
+    from fractions import Fraction
+
+    from nsverify.checker.entries import Box, check_entry
+
+    if result.network is None or result.record is None:
+        return result.reason or "not certified"
+    ql, qu = task.state_grid.cell_bounds(result.q)
+    pl, pu = task.controller_grid.bounds(result.p)
+    layers = list(zip(result.network.weights, result.network.biases, strict=True))
+    verdict = check_entry(result.record, layers,
+                          Box([Fraction(float(v)) for v in ql[0]],
+                              [Fraction(float(v)) for v in qu[0]]),
+                          Box([Fraction(float(v)) for v in pl[0].ravel()],
+                              [Fraction(float(v)) for v in pu[0].ravel()]), task.m, task.n)
+    return None if verdict.verified else verdict.reason
+
+
+@dataclass
+class RuntimeTransfer:
+    """Alg. 5 during a run: called with the pairs the plan selects that the library lacks,
+    it trains them (:func:`transfer_networks`), has the trusted checker verify every new
+    certificate entry, and returns only those networks; :meth:`write` then stores the new
+    library version.  ``failed`` holds the pairs that could not be certified."""
+
+    library: Library
+    task: Task
+    episodes: int = 80
+    added: list[PairResult] = field(default_factory=list)
+    failed: list[tuple[PairResult, str]] = field(default_factory=list)
+    seconds: float = 0.0
+
+    def __call__(self, missing: list[tuple[int, int]]) -> dict[tuple[int, int], ReluNetwork]:
+        began = time.perf_counter()
+        out = {}
+        for result in transfer_networks(self.library, self.task, missing, self.episodes):
+            reason = _checked_by_the_checker(self.task, result)
+            if reason is None and result.network is not None:
+                self.added.append(result)
+                out[(result.q, result.p)] = result.network
+            else:
+                self.failed.append((result, reason or "not certified"))
+        self.seconds += time.perf_counter() - began
+        return out
+
+    def write(self, output: str | Path, certificate: str | Path | None) -> Library:
+        record = {"command": "simulate --transfer", "episodes": self.episodes,
+                  "base_library_sha256": self.library.sha256}
+        return _write_version(self.library, self.task, self.added, Path(output), certificate,
+                              record)
