@@ -197,6 +197,43 @@ def test_integer_network_maps_equal_the_float_network(seed: int, hidden: tuple[i
         assert np.allclose(values, net(x[None, :])[0], atol=1e-9)
 
 
+@given(st.integers(0, 2**32 - 1), st.sampled_from([(2,), (3, 2), (1, 2, 2)]),
+       st.integers(1, 2))
+@settings(max_examples=40, deadline=None)
+def test_integer_output_map_is_the_rational_composition(seed: int, hidden: tuple[int, ...],
+                                                        m: int) -> None:
+    """On every pattern -- all-off last layers and zero weights included -- the output map
+    equals the composition of the layers in Fraction arithmetic, entry for entry."""
+    import itertools
+
+    from nsverify.checker.network import ExactNetwork
+
+    rng = np.random.default_rng(seed)
+    sizes = [2, *hidden, m]
+    layers = [(rng.normal(size=(sizes[i + 1], sizes[i])) * (rng.random((sizes[i + 1], sizes[i]))
+                                                           < 0.7),
+               rng.normal(size=sizes[i + 1]) * (rng.random() < 0.5))
+              for i in range(len(sizes) - 1)]
+    exact = ExactNetwork(layers, 2)
+    for bits in itertools.product("01", repeat=sum(hidden)):
+        pattern = "".join(bits)
+        rows = [[Fraction(int(i == j)) for j in range(3)] for i in range(2)]  # [A | c]
+        rows.append([Fraction(0), Fraction(0), Fraction(1)])
+        start = 0
+        for index, (w, b) in enumerate(layers):
+            mapped = [[sum((Fraction(float(w[r][k])) * rows[k][d] for k in range(len(w[r]))),
+                           Fraction(0)) + (Fraction(float(b[r])) if d == 2 else 0)
+                       for d in range(3)] for r in range(len(w))]
+            if index < len(hidden):
+                on = pattern[start:start + len(w)]
+                mapped = [row if bit == "1" else [Fraction(0)] * 3
+                          for row, bit in zip(mapped, on, strict=True)]
+                start += len(w)
+            rows = mapped
+        got = [[f.coefficient(d) for d in range(3)] for f in exact.output(pattern)]
+        assert got == rows, pattern
+
+
 def _line_task(tmp_path: Path) -> Path:
     spec = tmp_path / "line.toml"
     spec.write_text("""
@@ -352,3 +389,20 @@ def test_rationals_are_exactly_the_documented_form(text: str) -> None:
         assert not accepted
     else:
         assert accepted and Fraction(p, q) == Fraction(*map(int, text.split("/")))
+
+
+def test_rational_digit_limit_is_exact_on_both_sides() -> None:
+    """Up to MAX_DIGITS digits a side parse; one more is refused, saying why; the
+    certificate scan finds a run of MAX_DIGITS + 1 digits anywhere, and only such a run."""
+    from nsverify.checker.exact import MAX_DIGITS, RationalError, parse_ratio
+    from nsverify.checker.inputs import InputProblem, _digit_limit
+
+    most = "9" * MAX_DIGITS
+    assert parse_ratio(f"-{most}/{most}") == (-int(most), int(most))
+    for text in (f"{most}9/1", f"1/{most}9"):
+        with pytest.raises(RationalError, match="4,001 digits is longer"):
+            parse_ratio(text)
+    _digit_limit(f'["{most}/{most}", 1{"0" * (MAX_DIGITS - 1)}]'.encode(), "c")
+    for data in (f'x{most}9', f'{most}9', f'["1/2", "-{most}7/3"]'):
+        with pytest.raises(InputProblem, match="more than the 4,000 digits"):
+            _digit_limit(data.encode(), "c")

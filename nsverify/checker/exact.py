@@ -7,6 +7,7 @@ rationals are strings ``"p/q"`` (``q > 0``) and nothing else is accepted.
 from __future__ import annotations
 
 import math
+import re
 from fractions import Fraction
 
 __all__ = ["MAX_DIGITS", "Ratio", "RationalError", "is_psd", "parse_ratio", "parse_rational",
@@ -28,15 +29,25 @@ def parse_ratio(text: object) -> Ratio:
     >>> parse_ratio("-6/4")
     (-6, 4)
     """
+    found = _RATIO.fullmatch(text) if isinstance(text, str) else None
+    if found is None:
+        raise RationalError(_why_not(text))
+    return int(found[1]), int(found[2])
+
+
+# exactly -?[0-9]+/[1-9][0-9]*, ASCII digits only, at most MAX_DIGITS on each side
+_RATIO = re.compile(rf"(-?[0-9]{{1,{MAX_DIGITS}}})/([1-9][0-9]{{0,{MAX_DIGITS - 1}}})")
+
+
+def _why_not(text: object) -> str:
+    """Why ``text`` is not a rational the format allows (for the error message)."""
     num, slash, den = text.partition("/") if isinstance(text, str) else ("", "", "")
     body = num[1:] if num.startswith("-") else num
-    if not (slash and body.isascii() and body.isdigit() and den.isascii() and den.isdigit()
-            and den[0] != "0"):  # exactly -?[0-9]+/[1-9][0-9]*, ASCII digits only
-        raise RationalError(f"{text!r:.80} is not a rational of the form \"p/q\"")
-    if max(len(body), len(den)) > MAX_DIGITS:
-        raise RationalError(f"a rational with {max(len(body), len(den)):,} digits is longer "
-                            f"than the {MAX_DIGITS:,} digits the format allows")
-    return int(num), int(den)
+    if slash and body.isascii() and body.isdigit() and den.isascii() and den.isdigit() \
+            and den[0] != "0":
+        return (f"a rational with {max(len(body), len(den)):,} digits is longer than the "
+                f"{MAX_DIGITS:,} digits the format allows")
+    return f"{text!r:.80} is not a rational of the form \"p/q\""
 
 
 def parse_rational(text: object) -> Fraction:

@@ -258,8 +258,9 @@ def _json(path: Path, what: str) -> tuple[Any, bytes]:
 
 def _digit_limit(data: bytes, where: str) -> None:
     """Refuse a run of more than MAX_DIGITS digits anywhere (a "p/q" rational's side may
-    have at most that many): one linear regex scan of the bytes."""
-    found = re.search(rb"[0-9]{%d}" % (MAX_DIGITS + 1), data)
+    have at most that many): one linear regex scan of the bytes, which tries a match
+    only where a run of digits starts (every long run has such a start)."""
+    found = re.search(rb"(?<![0-9])[0-9]{%d}" % (MAX_DIGITS + 1), data)
     if found is not None:
         raise _problem(where, f"at byte {found.start()}: a number with more than the "
                               f"{MAX_DIGITS:,} digits per side the format allows")

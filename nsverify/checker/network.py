@@ -22,12 +22,21 @@ Affine(coeffs=(2, -4), const=1, scale=2)
 from __future__ import annotations
 
 import math
+import operator
+from collections.abc import Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 
 import numpy as np
 
-__all__ = ["Affine", "ExactNetwork", "Point"]
+__all__ = ["Affine", "ExactNetwork", "Point", "dot"]
+
+
+def dot(a: Sequence[int], b: Sequence[int]) -> int:
+    """The exact dot product of two integer vectors of the same length."""
+    if len(a) != len(b):
+        raise ValueError(f"dot product of vectors of lengths {len(a)} and {len(b)}")
+    return sum(map(operator.mul, a, b))
 
 
 @dataclass(frozen=True)
@@ -45,8 +54,7 @@ class Affine:
 
     def sign_at(self, x: Point) -> int:
         """-1, 0 or +1: the sign of the function at the point x (exact)."""
-        total = sum(c * v for c, v in zip(self.coeffs, x.nums, strict=True)) + \
-            self.const * x.den
+        total = dot(self.coeffs, x.nums) + self.const * x.den
         return (total > 0) - (total < 0)
 
     def is_zero(self) -> bool:
@@ -97,6 +105,7 @@ class ExactNetwork:
         self._states: dict[str, State] = {"": ([[int(i == j) for j in range(n)]
                                                 for i in range(n)], [0] * n, 0)}
         self._pre: dict[str, list[Affine]] = {}
+        self._output_terms: dict[str, tuple[list[tuple[list[list[int]], int]], int]] = {}
 
     def _apply(self, index: int, state: State) -> list[Affine]:
         """Layer ``index``'s pre-activations given its input map ``state``."""
@@ -107,9 +116,8 @@ class ExactNetwork:
         cols = list(zip(*a, strict=True))
         out = []
         for row, bv in zip(wz, bz, strict=True):
-            coeffs = tuple(sum(w * v for w, v in zip(row, col, strict=True)) << up
-                           for col in cols)
-            const = (sum(w * v for w, v in zip(row, c, strict=True)) << up) + (bv << ub)
+            coeffs = tuple(dot(row, col) << up for col in cols)
+            const = (dot(row, c) << up) + (bv << ub)
             out.append(Affine(coeffs, const, new))
         return out
 
@@ -157,5 +165,32 @@ class ExactNetwork:
         return out
 
     def output(self, pattern: str) -> list[Affine]:
-        """The output map ``[K' | b']`` on the full ``pattern``, one Affine per output."""
-        return self._apply(len(self.layers) - 1, self._state(pattern))
+        """The output map ``[K' | b']`` on the full ``pattern``, one Affine per output: the
+        sum, over the last hidden layer's active neurons, of their terms (see
+        :meth:`_terms`) -- the same integers as applying the layer to the masked map."""
+        if not self.widths:
+            return self._apply(0, self._state(""))
+        start = self.hidden - self.widths[-1]
+        rows, scale = self._terms(pattern[:start])
+        on = [j for j, bit in enumerate(pattern[start:]) if bit == "1"]
+        out = []
+        for terms, bias in rows:
+            totals = [sum(v) for v in zip(*(terms[j] for j in on), strict=True)] if on \
+                else [0] * (self.n + 1)
+            out.append(Affine(tuple(totals[:-1]), totals[-1] + bias, scale))
+        return out
+
+    def _terms(self, prefix: str) -> tuple[list[tuple[list[list[int]], int]], int]:
+        """Per output row r: ``w_rj [a_j | c_j]`` for each neuron j of the last hidden
+        layer (whose pre-activations ``prefix`` decides) and the bias, all over one power
+        of two, which is returned too."""
+        if prefix not in self._output_terms:
+            wz, s, bz, t = self.layers[-1]
+            pre = self._layer_pre(prefix)
+            scale = pre[0].scale if pre else 0
+            new = max(scale + s, t)
+            up, ub = new - scale - s, new - t
+            self._output_terms[prefix] = ([([[(w * a) << up for a in (*f.coeffs, f.const)]
+                                             for w, f in zip(row, pre, strict=True)], b << ub)
+                                           for row, b in zip(wz, bz, strict=True)], new)
+        return self._output_terms[prefix]

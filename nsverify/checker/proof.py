@@ -22,7 +22,7 @@ from typing import Any
 
 from nsverify.checker.entries import Box, Rejected
 from nsverify.checker.exact import RationalError, parse_ratio
-from nsverify.checker.network import Affine, ExactNetwork
+from nsverify.checker.network import Affine, ExactNetwork, dot
 
 __all__ = ["check_proof"]
 
@@ -30,20 +30,28 @@ __all__ = ["check_proof"]
 Row = tuple[tuple[int, ...], int, int]  # A x <= b as (coeffs, bound, den): A = coeffs/den
 
 
-def _row(cid: Any, bits: str, pre: list[Affine], q: Box) -> Row:
+def _faces(q: Box) -> list[Row]:
+    """The box's constraints, ids ``0 .. 2n-1``: ``2d`` is ``x_d >= lower_d``, written
+    ``-x_d <= -lower_d``, and ``2d+1`` is ``x_d <= upper_d``."""
+    n, rows = len(q.lower), []
+    for cid in range(2 * n):
+        d, face = cid // 2, (q.lower if cid % 2 == 0 else q.upper)[cid // 2]
+        sign = -1 if cid % 2 == 0 else 1
+        unit = tuple(sign * face.denominator * int(i == d) for i in range(n))
+        rows.append((unit, sign * face.numerator, face.denominator))
+    return rows
+
+
+def _row(cid: Any, bits: str, pre: list[Affine], faces: list[Row]) -> Row:
     """Constraint ``cid`` on the path ``bits``, exactly as the format defines it."""
-    n = len(q.lower)
     if isinstance(cid, bool) or not isinstance(cid, int) or cid < 0 or \
-            cid >= 2 * n + len(bits):  # a JSON integer: true/false are not ids
+            cid >= len(faces) + len(bits):  # a JSON integer: true/false are not ids
         raise Rejected(f"proof: constraint id {cid!r} is not a box face or a neuron "
                        f"decided before neuron {len(bits)}")
-    if cid < 2 * n:
-        d, face = cid // 2, (q.lower if cid % 2 == 0 else q.upper)[cid // 2]
-        sign = -1 if cid % 2 == 0 else 1  # x_d >= lower_d is -x_d <= -lower_d
-        unit = tuple(sign * face.denominator * int(i == d) for i in range(n))
-        return unit, sign * face.numerator, face.denominator
-    f = pre[cid - 2 * n]
-    if bits[cid - 2 * n] == "1":  # f >= 0 is -f <= 0
+    if cid < len(faces):
+        return faces[cid]
+    f = pre[cid - len(faces)]
+    if bits[cid - len(faces)] == "1":  # f >= 0 is -f <= 0
         return tuple(-c for c in f.coeffs), f.const, 1 << f.scale
     return f.coeffs, -f.const, 1 << f.scale
 
@@ -64,7 +72,7 @@ def _multipliers(farkas: Any, depth: int) -> list[tuple[Any, int, int]]:
     return out
 
 
-def _check_fix(net: ExactNetwork, q: Box, node: dict[str, Any], bits: str) -> None:
+def _check_fix(net: ExactNetwork, faces: list[Row], node: dict[str, Any], bits: str) -> None:
     """``Σ λ_k A_k = -σ a`` and ``σ c - Σ λ_k b_k >= 0`` for neuron j's pre-activation
     ``(a·x + c) / 2^s``, all multiplied by one common denominator M (integers only)."""
     bit, farkas = node.get("fix"), node.get("farkas")
@@ -72,15 +80,14 @@ def _check_fix(net: ExactNetwork, q: Box, node: dict[str, Any], bits: str) -> No
         raise Rejected(f"proof: malformed fix node at depth {len(bits)}")
     pre = net.pre(bits)
     g, sign = pre[len(bits)], (1 if bit == "1" else -1)
-    terms = [(_row(cid, bits, pre, q), p, qd) for cid, p, qd in _multipliers(farkas,
+    terms = [(_row(cid, bits, pre, faces), p, qd) for cid, p, qd in _multipliers(farkas,
                                                                              len(bits))]
     m = math.lcm(1 << g.scale, *(qd * row[2] for row, _, qd in terms))
-    total = [0] * len(g.coeffs)
-    bound = 0
-    for (coeffs, b, den), p, qd in terms:
-        factor = p * (m // (qd * den))
-        total = [t + factor * c for t, c in zip(total, coeffs, strict=True)]
-        bound += factor * b
+    factors = [p * (m // (qd * den)) for (_, _, den), p, qd in terms]
+    rows = [coeffs for (coeffs, _, _), _, _ in terms]
+    total = [dot(factors, column) for column in zip(*rows, strict=True)] if rows else \
+        [0] * len(g.coeffs)
+    bound = dot(factors, [b for (_, b, _), _, _ in terms])
     unit = m >> g.scale
     if total != [-sign * a * unit for a in g.coeffs] or sign * g.const * unit - bound < 0:
         raise Rejected(f"proof: the Farkas certificate for neuron {len(bits)} = {bit} on the "
@@ -89,7 +96,7 @@ def _check_fix(net: ExactNetwork, q: Box, node: dict[str, Any], bits: str) -> No
 
 def check_proof(proof: Any, net: ExactNetwork, q: Box, claimed: set[str]) -> int:
     """Verify the tree; return the number of leaves, or raise Rejected with the reason."""
-    leaves = 0
+    leaves, faces = 0, _faces(q)
     stack: list[tuple[Any, str]] = [(proof, "")]
     while stack:
         node, bits = stack.pop()
@@ -106,6 +113,6 @@ def check_proof(proof: Any, net: ExactNetwork, q: Box, claimed: set[str]) -> int
                 raise Rejected(f"proof: a split at depth {len(bits)} needs two children")
             stack += [(kids[0], bits + "1"), (kids[1], bits + "0")]
         else:
-            _check_fix(net, q, node, bits)
+            _check_fix(net, faces, node, bits)
             stack.append((node.get("then"), bits + str(node["fix"])))
     return leaves
