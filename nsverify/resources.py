@@ -101,11 +101,12 @@ def mdp_bytes(n: int, cells: int, partitions: int, rows: int, per_row: int,
     return 41 * total + 8 * rows + 24 * rows * per_row + centres + 48 * chunk * per_row
 
 
-def dp_bytes(cells: int, partitions: int, states: int, horizon: int) -> int:
+def dp_bytes(cells: int, partitions: int, states: int, horizon: int, nnz: int = 0) -> int:
     """``dp_plan``: the policy [H, N, Z] (int32), and per step the products [N·M, Z] and
-    the value arrays."""
+    the value arrays; with ``nnz`` stored entries, the one-live-state search and the copy
+    of the rows it keeps (at most 12 bytes an entry plus the row pointers)."""
     return 4 * horizon * cells * states + 16 * cells * partitions * states + \
-        48 * cells * states
+        48 * cells * states + 12 * nnz + 8 * cells * partitions
 
 
 def library_bytes(entries: int, sizes: Sequence[int]) -> int:

@@ -182,25 +182,18 @@ def sparse_mdps(draw: st.DrawFn):  # type: ignore[no-untyped-def]
     return np.round(t, 3)
 
 
-@pytest.mark.parametrize("runs_per_thread", [64, 0])  # runs of cells in place / rows copied
 @given(sparse_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 5), st.data())
 @settings(max_examples=80, deadline=None)
-def test_restriction_to_possible_states_changes_no_bit(runs_per_thread: int, t: np.ndarray,
-                                                       formula, horizon: int,
+def test_restriction_to_possible_states_changes_no_bit(t: np.ndarray, formula, horizon: int,
                                                        data) -> None:  # type: ignore[no-untyped-def]
-    """The dense DP skips the product states that cannot reach acceptance within H and
-    the entries that can only add +0.0 (issue 15); the per-row pass over every built
-    row does not, and the two agree bit for bit, for any number of threads."""
-    from nsverify.planning import dp
-
+    """The dense DP skips, step by step, the product states that cannot be positive yet,
+    the entries that can only add +0.0, and the steps whose input repeats the step
+    before (issue 15); the per-row pass over every built row does none of this, and the
+    two agree bit for bit, for any number of threads."""
     n, _m, _ = t.shape
     labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
     mdp, dfa = _explicit(t, formula)
-    saved, dp.RUNS_PER_THREAD = dp.RUNS_PER_THREAD, runs_per_thread
-    try:
-        dense = dp_plan(mdp, dfa, labels, horizon, compact=False, keep_history=True)
-    finally:
-        dp.RUNS_PER_THREAD = saved
+    dense = dp_plan(mdp, dfa, labels, horizon, compact=False, keep_history=True)
     for other in (dp_plan(mdp, dfa, labels, horizon, compact=True, keep_history=True),
                   dp_plan(mdp, dfa, labels, horizon, compact=False, threads=3,
                           keep_history=True)):
@@ -241,3 +234,40 @@ def test_same_plan_as_the_previous_dp_bit_for_bit(spec: str, built: float) -> No
                                                                       task.horizon)
     assert np.array_equal(ours.values.view(np.uint64), theirs.values.view(np.uint64))
     assert np.array_equal(ours.policy, theirs.policy)
+
+
+@given(sparse_mdps(), st.integers(1, 6), st.data())
+@settings(max_examples=100, deadline=None)
+def test_levels_are_the_breadth_first_distances(t: np.ndarray, horizon: int,
+                                                data) -> None:  # type: ignore[no-untyped-def]
+    """_levels is the graph distance to acceptance through the live state, and a value
+    that is positive k steps from the horizon is never at a level above k."""
+    from nsverify.planning.dp import _levels
+
+    n = t.shape[0]
+    mdp, dfa = _explicit(t, "!a U b")
+    labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
+    from nsverify.planning.dp import live_states
+    from nsverify.planning.product import label_successors
+
+    live = int(np.flatnonzero(live_states(dfa))[0])
+    succ = label_successors(dfa, labels)[live]
+    accepting = np.zeros(dfa.n_states, dtype=bool)
+    accepting[list(dfa.accepting)] = True
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(3) as pool:
+        level = _levels(mdp, succ, accepting, live, horizon, pool)
+        for threads, forward in ((3, 8), (1, 1), (2, 2)):  # the search goes on over the
+            assert np.array_equal(  # transposed graph after 1 or 2 levels
+                _levels(mdp, succ, accepting, live, horizon, pool, threads, forward), level)
+    expected = np.full(n, horizon + 1)
+    reach = accepting[succ].copy()  # cells q' whose w can be positive
+    for depth in range(1, horizon + 1):
+        new = (t[:, :, reach] > 0).any(axis=(1, 2)) & (expected > horizon)
+        expected[new] = depth
+        reach |= new & (succ == live)
+    assert np.array_equal(level, expected)
+    history = dp_plan(mdp, dfa, labels, horizon, keep_history=True).history
+    for k in range(horizon + 1):
+        assert np.all(level[history[k][:, live] > 0] <= horizon - k)

@@ -10,12 +10,13 @@ per live DFA state) serves every (q, P, s).
 Lost mass (leaving X, truncation) is never stored, so it counts as failure.  Rows that
 were not built (``available = False``) are never selected.
 
-Like Storm's "maybe states", the dense step first finds, on the graph of the stored
-entries, the product states that can reach acceptance within H steps at all: every
-other one has V̂_k = 0 exactly, and an entry whose successor can never have a positive
-value adds an exact ``+0.0``.  The step then runs on the rows of the possible cells and
-on the entries that can contribute, which changes no sum: the values and the policy
-are bit for bit those of the full product.
+Like Storm's "maybe states", with a single live DFA state (reach-avoid tasks) the dense
+step first finds, on the graph of the stored entries, the level of every cell: the
+fewest steps to go at which its value can be positive at all.  At step k only the cells
+of level at most H - k are computed: every other one has V̂_k = 0 exactly (its entries
+all meet an exact 0), so skipping it changes no sum.  A step whose input W is bit for
+bit that of the step before (the values stopped changing) reuses that step's result.
+The values and the policy are bit for bit those of the full product.
 
 The dense step runs over blocks of whole cells on a few threads: scipy's CSR kernels
 release the GIL, and each block computes its rows' sums (the same floating-point sums,
@@ -34,7 +35,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.sparse import _sparsetools
 
 from nsverify import resources
@@ -44,7 +44,6 @@ from nsverify.planning.product import label_successors
 
 __all__ = ["DPResult", "coreachable", "dp_plan", "initial_values", "live_states"]
 
-RUNS_PER_THREAD = 64  # beyond this many runs of possible cells, copy their rows out
 
 
 @dataclass(frozen=True, eq=False)
@@ -68,7 +67,7 @@ def dp_plan(mdp: FiniteMDP, dfa: DFA, labels: np.ndarray, horizon: int,
     """
     n, m, z = mdp.n_cells, mdp.n_partitions, dfa.n_states
     steps = 5 * (horizon + 1) if keep_history else horizon  # history: 16 more bytes each
-    resources.require(resources.dp_bytes(n, m, z, steps),
+    resources.require(resources.dp_bytes(n, m, z, steps, mdp.nnz),
                       f"the DP over H = {horizon:,} steps, {n:,} cells and {z} DFA states",
                       hint="lower [task].horizon or use fewer cells.")
     accepting = np.zeros(z, dtype=bool)
@@ -92,7 +91,7 @@ def dp_plan(mdp: FiniteMDP, dfa: DFA, labels: np.ndarray, horizon: int,
             _restricted_step(mdp, succ, accepting, live, horizon, blocked, pool, threads)
         for k in range(horizon - 1, -1, -1):
             w = np.ascontiguousarray(value[cells[None, :], succ].T)  # [N, live]
-            best_value, best = step(mdp, w, blocked)
+            best_value, best = step(w, k)
             new = np.where(accepting, 1.0, 0.0)[None, :].repeat(n, axis=0)
             new[:, live] = np.maximum(best_value, 0.0)
             policy[k][:, live] = np.where(best >= 0, best, first[:, None])
@@ -114,92 +113,105 @@ def _threads(requested: int | None, work: int) -> int:
                       else (os.cpu_count() or 1)))
 
 
-Step = Callable[[FiniteMDP, np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]
+Step = Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]  # (W, k) -> max, argmax
 
 
-def _possible(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
-              horizon: int) -> np.ndarray | None:
-    """Boolean [N]: the cells q from which some path of stored entries reaches
-    acceptance within ``horizon`` steps, from the single live DFA state ``state``
-    (``succ`` is its successor row).  Level by level, forwards: a level scans the entries
-    of the cells not yet found.  None (use every row) as soon as 70% of the cells are
-    found or the scans would exceed three passes over the matrix: the search would then
-    cost more than it could save."""
+FORWARD_LEVELS = 8  # levels found by products before the search transposes the graph
+
+
+def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
+            horizon: int, pool: ThreadPoolExecutor, threads: int = 1,
+            forward: int = FORWARD_LEVELS) -> np.ndarray:
+    """Int [N]: for the single live DFA state ``state`` (``succ`` its successor row), the
+    fewest steps to go at which ``V̂(q, state)`` can be positive (``horizon + 1``: never
+    within the horizon) -- 1 where a stored entry of q leads into a cell whose successor
+    is accepting, else 1 + the least level among the cells its entries lead to that stay
+    in ``state``.
+
+    Level d is found by one product ``T · x`` over the cell graph with x the indicator
+    of the cells that can already be positive (positive exactly where a positive entry
+    leads into them; an entry of 0 adds nothing in the DP either).  Past ``forward``
+    levels, the search goes on breadth first over the transposed cell
+    graph (one scipy ``csr_tocsc`` pass, then every entry is visited at most once).
+    The products run in ``threads`` blocks of cells on ``pool``."""
     n, m = mdp.n_cells, mdp.n_partitions
-    indptr, indices = mdp.matrix.indptr[::m].astype(np.int64), mdp.matrix.indices
-    good = np.zeros(n, dtype=bool)
-    target = accepting[succ]
+    matrix = mdp.matrix
+    cellptr = np.ascontiguousarray(matrix.indptr[::m])
+    indices = matrix.indices.astype(cellptr.dtype, copy=False)
+    level = np.full(n, horizon + 1, dtype=np.int64)
     stay = succ == state
-    remaining = np.arange(n)
-    budget = 3 * max(mdp.nnz, 1)
-    for _ in range(horizon):
-        lengths = indptr[remaining + 1] - indptr[remaining]
-        budget -= int(lengths.sum())
-        if budget < 0:
-            return None
-        found = np.zeros(len(remaining), dtype=bool)
-        # chunks of about 2^20 entries: small temporaries, reused by the allocator
-        ends = np.cumsum(lengths)
-        cuts = np.searchsorted(ends, np.arange(1, int(ends[-1]) // 2**20 + 1) * 2**20) \
-            if len(ends) else np.zeros(0, dtype=np.int64)
-        bounds = np.unique(np.r_[0, cuts, len(remaining)]).tolist()
-        for lo, hi in itertools.pairwise(bounds):
-            part = remaining[lo:hi]
-            starts, size = indptr[part], lengths[lo:hi]
-            total = int(size.sum())
-            if total == 0:
-                continue
-            first = np.cumsum(size) - size
-            hit = target[indices[np.repeat(starts - first, size) + np.arange(total)]]
-            nonempty = size > 0
-            found[lo:hi][nonempty] = np.logical_or.reduceat(hit, first[nonempty])
-        if not found.any():
+    source = accepting[succ].astype(np.float64)  # cells q' whose w can be positive
+    frontier = np.zeros(0, dtype=np.int64)
+    cuts = np.searchsorted(cellptr, np.linspace(0, cellptr[-1], threads + 1)[1:-1])
+    blocks = list(itertools.pairwise(sorted({0, n, *cuts.tolist()})))
+    for depth in range(1, min(horizon, forward) + 1):
+        hits = np.zeros(n)
+
+        def product(lo: int, hi: int, x: np.ndarray = source, y: np.ndarray = hits) -> None:
+            _sparsetools.csr_matvec(hi - lo, n, cellptr[lo:hi + 1], indices, matrix.data, x,
+                                    y[lo:hi])
+
+        for done in [pool.submit(product, lo, hi) for lo, hi in blocks]:
+            done.result()
+        new = np.flatnonzero((hits > 0) & (level > horizon))
+        level[new] = depth
+        frontier = new[stay[new]]
+        if not len(frontier):
+            return level
+        source[frontier] = 1.0
+    if horizon <= forward:
+        return level
+    colptr = np.empty(n + 1, dtype=cellptr.dtype)
+    owners = np.empty(len(indices), dtype=cellptr.dtype)
+    _sparsetools.csr_tocsc(n, n, cellptr, indices, np.zeros(len(indices), dtype=np.int8),
+                           colptr, owners, np.empty(len(indices), dtype=np.int8))
+    for depth in range(forward + 1, horizon + 1):
+        sizes = colptr[frontier + 1] - colptr[frontier]
+        total = int(sizes.sum())
+        if total == 0:
             break
-        good[remaining[found]] = True
-        remaining = remaining[~found]
-        if len(remaining) < 0.3 * n:  # the search could save little: not worth its cost
-            return None
-        target = target | (stay & good)
-        if not len(remaining):
-            break
-    return good
+        offsets = np.repeat(colptr[frontier] - (np.cumsum(sizes) - sizes), sizes)
+        reached = np.zeros(n, dtype=bool)
+        reached[owners[offsets + np.arange(total)]] = True
+        new = np.flatnonzero(reached & (level > horizon))
+        level[new] = depth
+        frontier = new[stay[new]]
+    return level
 
 
 def _restricted_step(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray,
                      live: np.ndarray, horizon: int, blocked: np.ndarray,
                      pool: ThreadPoolExecutor, threads: int) -> Step:
-    """The dense step on the possible cells and the entries that can contribute (see the
-    module docstring); the other cells get V̂ = 0 and the lowest available partition."""
+    """With one live DFA state, the dense step at step k on the cells whose level
+    (:func:`_levels`) is at most ``horizon - k`` (see the module docstring); the other
+    cells get V̂ = 0 and the lowest available partition.  The cells are copied once,
+    ordered by level (each row whole and in its stored order), so step k's cells are a
+    prefix of the copy.  A step whose W and cells
+    are those of the step before returns that step's result (the same inputs)."""
     n, m = mdp.n_cells, mdp.n_partitions
     if len(live) != 1:  # measured: with several live states the search costs more than
         return _dense_step(mdp.matrix, blocked, m, pool, threads, len(live))  # it saves
-    found = _possible(mdp, succ[0], accepting, int(live[0]), horizon)
-    if found is None:
-        return _dense_step(mdp.matrix, blocked, m, pool, threads, len(live))
-    rows_kept = np.flatnonzero(found)
-    useful = accepting[succ[0]] | ((succ[0] == live[0]) & found)  # w(q') can be > 0
-    matrix = mdp.matrix
-    if len(rows_kept) == n and useful.all():
-        return _dense_step(matrix, blocked, m, pool, threads, len(live))
-    edges = np.flatnonzero(np.diff(np.r_[0, found.astype(np.int8), 0]))
-    runs = list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
-    if len(runs) <= RUNS_PER_THREAD * threads:  # few runs of cells (slabs of a grid):
-        return _dense_step(matrix, blocked, m, pool, threads, len(live), runs)  # no copy
-    rows = (rows_kept[:, None] * m + np.arange(m)[None, :]).ravel()
-    sub = matrix[rows] if len(rows) < n * m else matrix
-    keep = useful[sub.indices]
-    counts = np.bincount(np.repeat(np.arange(len(rows)), np.diff(sub.indptr))[keep],
-                         minlength=len(rows))
-    sub = sp.csr_array((sub.data[keep], sub.indices[keep],
-                        np.r_[0, np.cumsum(counts)].astype(sub.indptr.dtype)),
-                       shape=(len(rows), n))
-    inner = _dense_step(sub, blocked[rows_kept], m, pool, threads, len(live))
+    level = _levels(mdp, succ[0], accepting, int(live[0]), horizon, pool, threads)
+    order = np.argsort(level, kind="stable")
+    ranked = level[order]
+    kept = order[:int(np.searchsorted(ranked, horizon, side="right"))]
+    sub = mdp.matrix[(kept[:, None] * m + np.arange(m)[None, :]).ravel()]
+    inners: dict[int, Step] = {}
+    last: list[Any] = [None, None, None]  # cells, W, result of the step before
 
-    def step(mdp: FiniteMDP, w: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        value = np.zeros((n, w.shape[1]))
-        best = np.full((n, w.shape[1]), -1, dtype=np.int64)
-        if len(rows_kept):
-            value[rows_kept], best[rows_kept] = inner(mdp, w, b)
+    def step(w: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+        cells = int(np.searchsorted(ranked, horizon - k, side="right"))
+        if cells == last[0] and np.array_equal(w, last[1]):
+            return last[2]  # type: ignore[no-any-return]
+        if cells not in inners:
+            inners[cells] = _dense_step(sub, blocked[kept], m, pool, threads, 1,
+                                        [(0, cells)])
+        value = np.zeros((n, 1))
+        best = np.full((n, 1), -1, dtype=np.int64)
+        if cells:
+            part_value, part_best = inners[cells](w, k)
+            value[kept[:cells]], best[kept[:cells]] = part_value[:cells], part_best[:cells]
+        last[:] = [cells, w, (value, best)]
         return value, best
 
     return step
@@ -209,14 +221,16 @@ def _dense_step(matrix: Any, blocked: np.ndarray, m: int, pool: ThreadPoolExecut
                 threads: int, live: int, runs: list[tuple[int, int]] | None = None) -> Step:
     """max_P Q and the lowest maximising P, [cells, live] each, over the rows of
     ``matrix`` (M consecutive rows per cell; only the cells of ``runs``, ranges of cells,
-    when given: the others get 0 and -1), computed block by block of whole cells: blocks
-    balanced by nonzeros, at least four per thread, each small enough (its Q about 4 MB)
-    to stay in cache between the product and the maximum."""
+    when given: the others get 0 and -1), by the compiled kernel
+    (:func:`nsverify.planning.kernels.cell_max`) block by block of whole cells: blocks
+    balanced by nonzeros, four per thread."""
+    from nsverify.planning.kernels import cell_max
+
     n = matrix.shape[0] // m if m else 0
     per_cell = matrix.indptr[::m][: n + 1] if n else matrix.indptr[:1]
     runs = [(0, n)] if runs is None else runs
     cells = sum(hi - lo for lo, hi in runs)
-    pieces = max(1 if threads == 1 else 4 * threads, -(-cells * m * live * 8 // 2**22))
+    pieces = 1 if threads == 1 else 4 * threads
     spans = []
     for lo, hi in runs:
         share = max(1, round(pieces * (hi - lo) / max(cells, 1)))
@@ -224,23 +238,17 @@ def _dense_step(matrix: Any, blocked: np.ndarray, m: int, pool: ThreadPoolExecut
         bounds = np.unique(np.r_[lo, np.searchsorted(per_cell, nnz), hi]).tolist()
         spans += list(itertools.pairwise(bounds))
     covered = cells == n
-    masked = bool(blocked.any())
+    mask = np.ascontiguousarray(blocked, dtype=bool)
+    indices = matrix.indices.astype(matrix.indptr.dtype, copy=False)
 
-    def step(_: FiniteMDP, w: np.ndarray, __: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(w: np.ndarray, _: int) -> tuple[np.ndarray, np.ndarray]:
         value = np.empty((n, live)) if covered else np.zeros((n, live))
         best = np.empty((n, live), dtype=np.int64) if covered else \
             np.full((n, live), -1, dtype=np.int64)
+        w = np.ascontiguousarray(w, dtype=np.float64)
 
         def block(lo: int, hi: int) -> None:
-            q = _products(matrix, w, lo * m, hi * m)
-            # [cells, live, M]: the maximum runs over the last, contiguous axis
-            q = q.reshape(hi - lo, 1, m) if live == 1 else \
-                q.reshape(hi - lo, m, live).transpose(0, 2, 1).copy()
-            if masked:
-                q[np.broadcast_to(blocked[lo:hi, None, :], q.shape)] = -np.inf
-            arg = np.argmax(q, axis=2)  # first maximum = lowest partition index
-            best[lo:hi] = arg
-            value[lo:hi] = np.take_along_axis(q, arg[:, :, None], axis=2)[:, :, 0]
+            cell_max(matrix.indptr, indices, matrix.data, w, m, lo, hi, mask, value, best)
 
         if len(spans) <= 1 or threads == 1:
             for lo, hi in spans:
@@ -263,7 +271,7 @@ def _sparse_step(mdp: FiniteMDP) -> Step:
     starts = np.flatnonzero(np.r_[True, cell[1:] != cell[:-1]]) if len(rows) else rows
     owners = cell[starts]
 
-    def step(_: FiniteMDP, w: np.ndarray, __: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def step(w: np.ndarray, _: int) -> tuple[np.ndarray, np.ndarray]:
         value = np.full((mdp.n_cells, w.shape[1]), -np.inf)
         best = np.full((mdp.n_cells, w.shape[1]), -1, dtype=np.int64)
         if not len(rows):
