@@ -207,3 +207,32 @@ def test_huge_noise_is_bounded_by_the_grid_not_an_overflow(sigma: str) -> None:
     stored = np.asarray(mdp.matrix.tocsr()[rows].sum(axis=1)).ravel()
     total = stored + mdp.lost[rows]  # lost: outside X, truncated, beyond the window
     assert np.allclose(total, 1.0, atol=1e-9) and np.all(stored <= 0.5)
+
+
+@given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(1, 300),
+       st.sampled_from([0.0, 1e-9, 1e-6, 1e-3, 0.2]))
+@settings(max_examples=120, deadline=None)
+def test_compiled_expansion_is_the_numpy_expansion_bit_for_bit(seed: int, rows: int,
+                                                               width: int,
+                                                               truncation: float) -> None:
+    """The compiled axis expansion returns the numpy expansion's arrays bit for bit:
+    the same kept children in the same order, and each parent's dropped mass summed in
+    numpy's pairwise order -- windows wider than 8 and 128 slots included, and exact
+    zeros, subnormals and values at the threshold among the masses."""
+    from nsverify.abstraction.kernel import _expand
+
+    rng = np.random.default_rng(seed)
+    mass_d = rng.random((rows, width)) * 10.0 ** rng.integers(-12, 1, size=(rows, width))
+    mass_d[rng.random((rows, width)) < 0.1] = 0.0
+    mass_d[rng.random((rows, width)) < 0.05] = 5e-324
+    mass_d[rng.random((rows, width)) < 0.05] = truncation
+    cols_d = rng.integers(0, 7, size=(rows, width))
+    entries = int(rng.integers(0, 3 * rows))
+    row = np.sort(rng.integers(0, rows, entries))
+    col = rng.integers(0, 50, entries)
+    mass = rng.random(entries) * 10.0 ** rng.integers(-3, 1, entries)
+    mass[rng.random(entries) < 0.1] = 1.0
+    ours = _expand(row, col, mass, cols_d, mass_d, 7, truncation)
+    theirs = _expand_reference(row, col, mass, cols_d, mass_d, 7, truncation)
+    for a, b in zip(ours, theirs, strict=True):
+        assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8))
