@@ -162,7 +162,8 @@ def test_cli_abstract(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> Non
     assert main(["abstract", str(ROOT / "specs" / "toy_t1.toml"), "--truncation", "2"]) == 2
 
 
-def _expand_reference(row, col, mass, cols_d, mass_d, cells_d, truncation):  # type: ignore[no-untyped-def]
+def _expand_reference(row, col, mass, cols_d, mass_d, cells_d, truncation,  # type: ignore[no-untyped-def]
+                      compiled=False):
     """The kernel's axis expansion before issue 15 (two-index nonzero, no in-place work)."""
     children = mass[:, None] * mass_d[row]
     keep = (children >= truncation) & (children > 0)
@@ -184,13 +185,15 @@ def test_kernel_rows_are_bit_for_bit_those_of_the_previous_expansion(
     halves = tuple(kernel.window_half_width(s, (u - lo) / c, max(truncation, 1e-9))
                    for s, lo, u, c in zip(sigma, lower, upper, cells, strict=True))
     means = rng.uniform(-0.5, 3.5, (400, 3))
-    ours = kernel.gaussian_rows(means, sigma, lower, upper, cells, periodic, halves, truncation)
+    ours = [kernel.gaussian_rows(means, sigma, lower, upper, cells, periodic, halves,
+                                 truncation, compiled) for compiled in (False, True)]
     monkeypatch.setattr(kernel, "_expand", _expand_reference)
     theirs = kernel.gaussian_rows(means, sigma, lower, upper, cells, periodic, halves,
                                   truncation)
-    for field in ("row", "col", "mass", "outside", "truncated"):
-        a, b = getattr(ours, field), getattr(theirs, field)
-        assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8)), field
+    for mine in ours:
+        for field in ("row", "col", "mass", "outside", "truncated"):
+            a, b = getattr(mine, field), getattr(theirs, field)
+            assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8))
 
 
 @pytest.mark.parametrize("sigma", ["1e3", "1e300"])
@@ -212,10 +215,10 @@ def test_huge_noise_is_bounded_by_the_grid_not_an_overflow(sigma: str) -> None:
 @given(st.integers(0, 2**32 - 1), st.integers(1, 40), st.integers(1, 300),
        st.sampled_from([0.0, 1e-9, 1e-6, 1e-3, 0.2]))
 @settings(max_examples=120, deadline=None)
-def test_compiled_expansion_is_the_numpy_expansion_bit_for_bit(seed: int, rows: int,
+def test_both_expansions_are_the_reference_bit_for_bit(seed: int, rows: int,
                                                                width: int,
                                                                truncation: float) -> None:
-    """The compiled axis expansion returns the numpy expansion's arrays bit for bit:
+    """The numpy and the compiled axis expansion return the reference's arrays bit for bit:
     the same kept children in the same order, and each parent's dropped mass summed in
     numpy's pairwise order -- windows wider than 8 and 128 slots included, and exact
     zeros, subnormals and values at the threshold among the masses."""
@@ -232,7 +235,8 @@ def test_compiled_expansion_is_the_numpy_expansion_bit_for_bit(seed: int, rows: 
     col = rng.integers(0, 50, entries)
     mass = rng.random(entries) * 10.0 ** rng.integers(-3, 1, entries)
     mass[rng.random(entries) < 0.1] = 1.0
-    ours = _expand(row, col, mass, cols_d, mass_d, 7, truncation)
     theirs = _expand_reference(row, col, mass, cols_d, mass_d, 7, truncation)
-    for a, b in zip(ours, theirs, strict=True):
-        assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8))
+    for compiled in (False, True):
+        ours = _expand(row, col, mass, cols_d, mass_d, 7, truncation, compiled)
+        for a, b in zip(ours, theirs, strict=True):
+            assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8))

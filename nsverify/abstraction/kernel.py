@@ -22,7 +22,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 from scipy.special import ndtr, ndtri
 
 __all__ = ["KernelOptions", "RowBlock", "gaussian_rows", "interval_mass", "window_half_width"]
@@ -144,8 +143,9 @@ def _compact_axis(mu: np.ndarray, sigma: float, lower: float, upper: float, cell
 
 def gaussian_rows(means: np.ndarray, sigma: np.ndarray, lower: np.ndarray, upper: np.ndarray,
                   cells: tuple[int, ...], periodic: tuple[bool, ...], halves: tuple[int, ...],
-                  truncation: float) -> RowBlock:
-    """The stored entries and the lost mass of the rows with the given means [R, n]."""
+                  truncation: float, compiled: bool = False) -> RowBlock:
+    """The stored entries and the lost mass of the rows with the given means [R, n]
+    (``compiled``: the compiled expansion, the same arrays bit for bit)."""
     n_rows, n = means.shape
     axes = [_compact_axis(means[:, d], float(sigma[d]), float(lower[d]), float(upper[d]),
                           cells[d], periodic[d], halves[d], truncation) for d in range(n)]
@@ -157,126 +157,33 @@ def gaussian_rows(means: np.ndarray, sigma: np.ndarray, lower: np.ndarray, upper
     for d, (cols_c, mass_c, unreachable, _) in enumerate(axes):
         parents = np.bincount(row, weights=mass, minlength=n_rows)
         row_before = row
-        row, col, mass, dropped = _expand(row, col, mass, cols_c, mass_c, cells[d], truncation)
+        row, col, mass, dropped = _expand(row, col, mass, cols_c, mass_c, cells[d], truncation,
+                                          compiled)
         lost_here = np.bincount(row_before, weights=dropped, minlength=n_rows)
         truncated += (lost_here + parents * unreachable) * rest[d + 1]
     return RowBlock(row=row, col=col, mass=mass, outside=1.0 - rest[0], truncated=truncated)
 
 
 def _expand(row: np.ndarray, col: np.ndarray, mass: np.ndarray, cols_d: np.ndarray,
-            mass_d: np.ndarray, cells_d: int, truncation: float) -> tuple[
-        np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+            mass_d: np.ndarray, cells_d: int, truncation: float, compiled: bool = False
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Multiply the partial products by one more axis; return the kept entries and, per
-    parent entry, the mass of its children dropped below the threshold.
+    parent entry, the mass of its children dropped below the threshold.  ``compiled``
+    runs :func:`nsverify.abstraction.compiled.expand`, the same arrays bit for bit
+    (tested), in about half the time, after numba's start-up (about 0.6 s a process)."""
+    if compiled:
+        from nsverify.abstraction.compiled import expand
 
-    The compiled loop (:func:`_expand_compiled`) computes, entry by entry, what the numpy
-    expression ``children = mass_d[row] * mass[:, None]``, ``keep = children >=
-    truncation`` (and ``> 0`` when the threshold is 0), ``np.where(keep, 0, children)
-    .sum(axis=1)`` and ``np.nonzero(keep)`` computes, bit for bit: the same products,
-    the kept children in row-major order, and numpy's pairwise summation order."""
-    counts = np.zeros(len(row), dtype=np.int64)
-    dropped = np.empty(len(row))
-    _count_children(row, mass, np.ascontiguousarray(mass_d), truncation, counts, dropped)
-    starts = np.zeros(len(row) + 1, dtype=np.int64)
-    np.cumsum(counts, out=starts[1:])
-    total = int(starts[-1])
-    parent_row = np.empty(total, dtype=row.dtype)
-    new_col = np.empty(total, dtype=np.int64)
-    new_mass = np.empty(total)
-    _fill_children(row, col, mass, np.ascontiguousarray(cols_d),
-                   np.ascontiguousarray(mass_d), cells_d, truncation, starts, parent_row,
-                   new_col, new_mass)
-    return parent_row, new_col, new_mass, dropped
-
-
-@njit(nogil=True, cache=True, inline="always")
-def _kept(child: float, truncation: float) -> bool:  # pragma: no cover (compiled)
-    return child >= truncation and (truncation > 0 or child > 0)
-
-
-@njit(nogil=True, cache=True, inline="always")
-def _block_sum(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
-    """numpy's pairwise sum of ``a[lo:lo+n]`` for n <= 128: plain below 8 terms, else
-    eight running sums, combined as a balanced tree, then the remainder."""
-    if n < 8:
-        res = 0.0
-        for i in range(lo, lo + n):
-            res += a[i]
-        return res
-    r0, r1, r2, r3 = a[lo], a[lo + 1], a[lo + 2], a[lo + 3]
-    r4, r5, r6, r7 = a[lo + 4], a[lo + 5], a[lo + 6], a[lo + 7]
-    i = 8
-    while i < n - n % 8:
-        r0, r1, r2, r3 = r0 + a[lo + i], r1 + a[lo + i + 1], r2 + a[lo + i + 2], r3 + a[lo + i + 3]
-        r4, r5, r6, r7 = r4 + a[lo + i + 4], r5 + a[lo + i + 5], r6 + a[lo + i + 6], \
-            r7 + a[lo + i + 7]
-        i += 8
-    res = ((r0 + r1) + (r2 + r3)) + ((r4 + r5) + (r6 + r7))
-    while i < n:
-        res += a[lo + i]
-        i += 1
-    return res
-
-
-@njit(nogil=True, cache=True)
-def _pairwise(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (compiled)
-    """numpy's pairwise sum of ``a[lo:lo+n]`` (``np.add.reduce`` on a contiguous row):
-    above 128 terms, the sum of the two halves (the first a multiple of 8 long), here
-    with an explicit stack (a negative length marks "add the last two sums")."""
-    if n <= 128:
-        return _block_sum(a, lo, n)
-    segments = np.empty((256, 2), dtype=np.int64)
-    sums = np.empty(128)
-    segments[0, 0], segments[0, 1] = lo, n
-    top, count = 1, 0
-    while top:
-        top -= 1
-        start, length = segments[top, 0], segments[top, 1]
-        if length < 0:
-            count -= 1
-            sums[count - 1] += sums[count]
-        elif length <= 128:
-            sums[count] = _block_sum(a, start, length)
-            count += 1
-        else:
-            half = length // 2 - (length // 2) % 8
-            segments[top, 0], segments[top, 1] = 0, -1
-            segments[top + 1, 0], segments[top + 1, 1] = start + half, length - half
-            segments[top + 2, 0], segments[top + 2, 1] = start, half
-            top += 3
-    return sums[0]
-
-
-@njit(nogil=True, cache=True)
-def _count_children(row: np.ndarray, mass: np.ndarray, mass_d: np.ndarray, truncation: float,
-                    counts: np.ndarray, dropped: np.ndarray) -> None:  # pragma: no cover
-    width = mass_d.shape[1]
-    gone = np.empty(width)
-    for e in range(len(row)):
-        kept = 0
-        for s in range(width):
-            child = mass_d[row[e], s] * mass[e]
-            if _kept(child, truncation):
-                kept += 1
-                gone[s] = 0.0
-            else:
-                gone[s] = child
-        counts[e] = kept
-        dropped[e] = _block_sum(gone, 0, width) if width <= 128 else _pairwise(gone, 0, width)
-
-
-@njit(nogil=True, cache=True)
-def _fill_children(row: np.ndarray, col: np.ndarray, mass: np.ndarray, cols_d: np.ndarray,
-                   mass_d: np.ndarray, cells_d: int, truncation: float, starts: np.ndarray,
-                   parent_row: np.ndarray, new_col: np.ndarray,
-                   new_mass: np.ndarray) -> None:  # pragma: no cover (compiled)
-    width = mass_d.shape[1]
-    for e in range(len(row)):
-        at = starts[e]
-        for s in range(width):
-            child = mass_d[row[e], s] * mass[e]
-            if _kept(child, truncation):
-                parent_row[at] = row[e]
-                new_col[at] = col[e] * cells_d + cols_d[row[e], s]
-                new_mass[at] = child
-                at += 1
+        return expand(row, col, mass, cols_d, mass_d, cells_d, truncation)
+    children = mass_d[row]  # a fresh [E, W] gather, scaled in place
+    children *= mass[:, None]
+    keep = children >= truncation
+    if truncation <= 0:
+        keep &= children > 0
+    dropped = np.where(keep, 0.0, children).sum(axis=1)
+    flat = np.flatnonzero(keep)  # row-major: the order of np.nonzero(keep)
+    width = keep.shape[1]
+    parent = flat // width
+    parent_row = row[parent]
+    new_col = col[parent] * cells_d + cols_d.ravel()[parent_row * width + (flat - parent * width)]
+    return parent_row, new_col, children.ravel()[flat], dropped

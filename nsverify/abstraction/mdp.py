@@ -33,6 +33,9 @@ __all__ = ["MDP_FORMAT", "FiniteMDP", "RowChunk", "build_mdp", "load_mdp", "load
            "mean_function", "require_rows_fit", "row_block", "save_mdp"]
 
 MDP_FORMAT = "nsverify-mdp/1"
+# models of at least this many rows use the compiled expansion: it saves about 0.14 us a
+# stored entry, numba's start-up costs about 0.6 s (benchmarks/results/abstraction.md)
+COMPILED_ROWS = 2**19
 Progress = Callable[[int], None]
 
 
@@ -181,6 +184,7 @@ class RowChunk:
     periodic: tuple[bool, ...]
     halves: tuple[int, ...]
     truncation: float
+    compiled: bool = False  # the compiled expansion (same arrays, bit for bit)
 
 
 Block = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
@@ -189,7 +193,8 @@ Block = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 def row_block(chunk: RowChunk) -> Block:
     """Entries per row, columns, masses, lost and outside mass of one chunk (pure)."""
     block = gaussian_rows(chunk.mean(chunk.z, chunk.u), chunk.sigma, chunk.lower, chunk.upper,
-                          chunk.cells, chunk.periodic, chunk.halves, chunk.truncation)
+                          chunk.cells, chunk.periodic, chunk.halves, chunk.truncation,
+                          chunk.compiled)
     return (np.bincount(block.row, minlength=len(chunk.z)), block.col.astype(np.int32),
             block.mass, block.outside + block.truncated, block.outside)
 
@@ -221,6 +226,7 @@ def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
     _check_memory(task, partitions, mean, halves, options)
     centers, params = grid.all_centers(), ctrl.all_centers()
     rows = _requested_rows(n_cells, n_parts, partitions)
+    compiled = len(rows) >= COMPILED_ROWS
     spans = [rows[i:i + options.rows_per_chunk]
              for i in range(0, len(rows), options.rows_per_chunk)]
 
@@ -228,7 +234,7 @@ def build_mdp(task: Task, partitions: Mapping[int, Sequence[int]] | None = None,
         z = centers[span // n_parts]
         return RowChunk(mean, z, kappa(z, params[span % n_parts]), sigma,
                         np.asarray(grid.lower), np.asarray(grid.upper), grid.cells,
-                        grid.periodic, halves, options.truncation)
+                        grid.periodic, halves, options.truncation, compiled)
 
     jobs: Iterable[RowChunk] = (chunk(span) for span in spans) if mapper is None else \
         [chunk(span) for span in spans]

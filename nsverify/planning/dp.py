@@ -221,16 +221,14 @@ def _dense_step(matrix: Any, blocked: np.ndarray, m: int, pool: ThreadPoolExecut
                 threads: int, live: int, runs: list[tuple[int, int]] | None = None) -> Step:
     """max_P Q and the lowest maximising P, [cells, live] each, over the rows of
     ``matrix`` (M consecutive rows per cell; only the cells of ``runs``, ranges of cells,
-    when given: the others get 0 and -1), by the compiled kernel
-    (:func:`nsverify.planning.kernels.cell_max`) block by block of whole cells: blocks
-    balanced by nonzeros, four per thread."""
-    from nsverify.planning.kernels import cell_max
-
+    when given: the others get 0 and -1), computed block by block of whole cells: blocks
+    balanced by nonzeros, at least four per thread, each small enough (its Q about 4 MB)
+    to stay in cache between the product and the maximum."""
     n = matrix.shape[0] // m if m else 0
     per_cell = matrix.indptr[::m][: n + 1] if n else matrix.indptr[:1]
     runs = [(0, n)] if runs is None else runs
     cells = sum(hi - lo for lo, hi in runs)
-    pieces = 1 if threads == 1 else 4 * threads
+    pieces = max(1 if threads == 1 else 4 * threads, -(-cells * m * live * 8 // 2**22))
     spans = []
     for lo, hi in runs:
         share = max(1, round(pieces * (hi - lo) / max(cells, 1)))
@@ -238,17 +236,23 @@ def _dense_step(matrix: Any, blocked: np.ndarray, m: int, pool: ThreadPoolExecut
         bounds = np.unique(np.r_[lo, np.searchsorted(per_cell, nnz), hi]).tolist()
         spans += list(itertools.pairwise(bounds))
     covered = cells == n
-    mask = np.ascontiguousarray(blocked, dtype=bool)
-    indices = matrix.indices.astype(matrix.indptr.dtype, copy=False)
+    masked = bool(blocked.any())
 
     def step(w: np.ndarray, _: int) -> tuple[np.ndarray, np.ndarray]:
         value = np.empty((n, live)) if covered else np.zeros((n, live))
         best = np.empty((n, live), dtype=np.int64) if covered else \
             np.full((n, live), -1, dtype=np.int64)
-        w = np.ascontiguousarray(w, dtype=np.float64)
 
         def block(lo: int, hi: int) -> None:
-            cell_max(matrix.indptr, indices, matrix.data, w, m, lo, hi, mask, value, best)
+            q = _products(matrix, w, lo * m, hi * m)
+            # [cells, live, M]: the maximum runs over the last, contiguous axis
+            q = q.reshape(hi - lo, 1, m) if live == 1 else \
+                q.reshape(hi - lo, m, live).transpose(0, 2, 1).copy()
+            if masked:
+                q[np.broadcast_to(blocked[lo:hi, None, :], q.shape)] = -np.inf
+            arg = np.argmax(q, axis=2)  # first maximum = lowest partition index
+            best[lo:hi] = arg
+            value[lo:hi] = np.take_along_axis(q, arg[:, :, None], axis=2)[:, :, 0]
 
         if len(spans) <= 1 or threads == 1:
             for lo, hi in spans:
