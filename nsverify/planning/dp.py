@@ -151,8 +151,11 @@ def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
             _sparsetools.csr_matvec(hi - lo, n, cellptr[lo:hi + 1], indices, matrix.data, x,
                                     y[lo:hi])
 
-        for done in [pool.submit(product, lo, hi) for lo, hi in blocks]:
-            done.result()
+        if len(blocks) == 1:
+            product(*blocks[0])
+        else:
+            for done in [pool.submit(product, lo, hi) for lo, hi in blocks]:
+                done.result()
         new = np.flatnonzero((hits > 0) & (level > horizon))
         level[new] = depth
         frontier = new[stay[new]]
