@@ -182,18 +182,26 @@ def sparse_mdps(draw: st.DrawFn):  # type: ignore[no-untyped-def]
     return np.round(t, 3)
 
 
+@pytest.mark.parametrize("runs_per_thread", [64, 0])  # runs of cells in place / rows copied
 @given(sparse_mdps(), cosafe_formulas(("a", "b"), depth=3), st.integers(1, 5), st.data())
 @settings(max_examples=80, deadline=None)
-def test_restriction_to_possible_states_changes_no_bit(t: np.ndarray, formula, horizon: int,
+def test_restriction_to_possible_states_changes_no_bit(runs_per_thread: int, t: np.ndarray,
+                                                       formula, horizon: int,
                                                        data) -> None:  # type: ignore[no-untyped-def]
     """The dense DP skips, step by step, the product states that cannot be positive yet,
     the entries that can only add +0.0, and the steps whose input repeats the step
     before (issue 15); the per-row pass over every built row does none of this, and the
     two agree bit for bit, for any number of threads."""
+    from nsverify.planning import dp
+
     n, _m, _ = t.shape
     labels = np.array([data.draw(st.integers(0, 2)) for _ in range(n)])
     mdp, dfa = _explicit(t, formula)
-    dense = dp_plan(mdp, dfa, labels, horizon, compact=False, keep_history=True)
+    saved, dp.RUNS_PER_THREAD = dp.RUNS_PER_THREAD, runs_per_thread
+    try:
+        dense = dp_plan(mdp, dfa, labels, horizon, compact=False, keep_history=True)
+    finally:
+        dp.RUNS_PER_THREAD = saved
     for other in (dp_plan(mdp, dfa, labels, horizon, compact=True, keep_history=True),
                   dp_plan(mdp, dfa, labels, horizon, compact=False, threads=3,
                           keep_history=True)):

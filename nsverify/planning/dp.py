@@ -182,15 +182,20 @@ def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
     return level
 
 
+RUNS_PER_THREAD = 64  # beyond this many runs of cells to compute, copy their rows out
+
+
 def _restricted_step(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray,
                      live: np.ndarray, horizon: int, blocked: np.ndarray,
                      pool: ThreadPoolExecutor, threads: int) -> Step:
     """With one live DFA state, the dense step at step k on the cells whose level
     (:func:`_levels`) is at most ``horizon - k`` (see the module docstring); the other
-    cells get V̂ = 0 and the lowest available partition.  The cells are copied once,
-    ordered by level (each row whole and in its stored order), so step k's cells are a
-    prefix of the copy.  A step whose W and cells
-    are those of the step before returns that step's result (the same inputs)."""
+    cells get V̂ = 0 and the lowest available partition.  Where those cells form few runs
+    of consecutive cells (slabs of a grid), the step runs on them in place; otherwise the
+    cells of level at most H are copied out once, ordered by level (each row whole and
+    in its stored order), so that step k's cells are a prefix of the copy.  A step whose
+    W and cells are those of the step before returns that step's result (the same
+    inputs)."""
     n, m = mdp.n_cells, mdp.n_partitions
     if len(live) != 1:  # measured: with several live states the search costs more than
         return _dense_step(mdp.matrix, blocked, m, pool, threads, len(live))  # it saves
@@ -198,22 +203,41 @@ def _restricted_step(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray,
     order = np.argsort(level, kind="stable")
     ranked = level[order]
     kept = order[:int(np.searchsorted(ranked, horizon, side="right"))]
-    sub = mdp.matrix[(kept[:, None] * m + np.arange(m)[None, :]).ravel()]
-    inners: dict[int, Step] = {}
+    copied: list[Any] = []  # the rows of ``kept``, copied when a step first needs them
+    inners: dict[int, tuple[bool, Step]] = {}
     last: list[Any] = [None, None, None]  # cells, W, result of the step before
+
+    def inner(cells: int) -> tuple[bool, Step]:
+        """(in place?, the step) for the ``cells`` lowest-level cells."""
+        if cells not in inners:
+            mask = np.zeros(n + 2, dtype=np.int8)
+            mask[order[:cells] + 1] = 1
+            edges = np.flatnonzero(np.diff(mask))
+            runs = list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+            if len(runs) <= RUNS_PER_THREAD * threads:
+                inners[cells] = True, _dense_step(mdp.matrix, blocked, m, pool, threads, 1,
+                                                  runs)
+            else:
+                if not copied:
+                    copied.append(mdp.matrix[(kept[:, None] * m + np.arange(m)).ravel()])
+                inners[cells] = False, _dense_step(copied[0], blocked[kept], m, pool,
+                                                   threads, 1, [(0, cells)])
+        return inners[cells]
 
     def step(w: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
         cells = int(np.searchsorted(ranked, horizon - k, side="right"))
         if cells == last[0] and np.array_equal(w, last[1]):
             return last[2]  # type: ignore[no-any-return]
-        if cells not in inners:
-            inners[cells] = _dense_step(sub, blocked[kept], m, pool, threads, 1,
-                                        [(0, cells)])
         value = np.zeros((n, 1))
         best = np.full((n, 1), -1, dtype=np.int64)
         if cells:
-            part_value, part_best = inners[cells](w, k)
-            value[kept[:cells]], best[kept[:cells]] = part_value[:cells], part_best[:cells]
+            in_place, run = inner(cells)
+            if in_place:
+                value, best = run(w, k)
+            else:
+                part_value, part_best = run(w, k)
+                value[kept[:cells]] = part_value[:cells]
+                best[kept[:cells]] = part_best[:cells]
         last[:] = [cells, w, (value, best)]
         return value, best
 
