@@ -1,6 +1,7 @@
 """The paper's Tables I and II in full, in one command.
 
     python benchmarks/tables.py [--quick] [--repeats R]
+    python benchmarks/tables.py --join     (only join the four results already written)
 
 Runs, one after the other (each case in its own process, so peak memory is its own):
 
@@ -31,6 +32,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="skip the two largest cases")
     parser.add_argument("--repeats", type=int, default=3, help="DP repeats (median)")
+    parser.add_argument("--join", action="store_true",
+                        help="run nothing: join the results the four scripts last wrote")
     args = parser.parse_args()
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     status, sections = 0, []
@@ -39,14 +42,15 @@ def main() -> int:
         if script == "dp.py" and not extra:
             argv += ["--repeats", str(args.repeats)]
         print(f"== {' '.join(argv[1:])}", flush=True)
-        code = subprocess.run(argv, check=False).returncode
+        code = 0 if args.join else subprocess.run(argv, check=False).returncode
         status = status or code
         result = HERE / "results" / f"{name}.md"
         if code == 0 and result.exists():
             sections.append(result.read_text().replace("# ", "## ", 1))
         else:
             sections.append(f"## {name}\n\nfailed (exit {code}); see the console output.\n")
-    text = "\n".join([f"# Tables I and II (started {started})", "", *sections])
+    title = "joined" if args.join else "started"
+    text = "\n".join([f"# Tables I and II ({title} {started})", "", *sections])
     (HERE / "results" / "tables.md").write_text(text)
     print(f"written to {HERE / 'results' / 'tables.md'}")
     return status

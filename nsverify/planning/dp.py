@@ -85,10 +85,11 @@ def dp_plan(mdp: FiniteMDP, dfa: DFA, labels: np.ndarray, horizon: int,
     history = [value] if keep_history else []
     if compact is None:
         compact = bool(mdp.available.mean() <= 0.1)
-    threads = _threads(threads, mdp.nnz * len(live))
+    requested, threads = threads, _threads(threads, mdp.nnz * len(live))
     with ThreadPoolExecutor(threads) as pool:
         step = _sparse_step(mdp) if compact else \
-            _restricted_step(mdp, succ, accepting, live, horizon, blocked, pool, threads)
+            _restricted_step(mdp, succ, accepting, live, horizon, blocked, pool, threads,
+                             requested)
         for k in range(horizon - 1, -1, -1):
             w = np.ascontiguousarray(value[cells[None, :], succ].T)  # [N, live]
             best_value, best = step(w, k)
@@ -187,7 +188,7 @@ RUNS_PER_THREAD = 64  # beyond this many runs of cells to compute, copy their ro
 
 def _restricted_step(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray,
                      live: np.ndarray, horizon: int, blocked: np.ndarray,
-                     pool: ThreadPoolExecutor, threads: int) -> Step:
+                     pool: ThreadPoolExecutor, threads: int, requested: int | None) -> Step:
     """With one live DFA state, the dense step at step k on the cells whose level
     (:func:`_levels`) is at most ``horizon - k`` (see the module docstring); the other
     cells get V̂ = 0 and the lowest available partition.  Where those cells form few runs
@@ -195,7 +196,8 @@ def _restricted_step(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray,
     cells of level at most H are copied out once, ordered by level (each row whole and
     in its stored order), so that step k's cells are a prefix of the copy.  A step whose
     W and cells are those of the step before returns that step's result (the same
-    inputs)."""
+    inputs).  The steps' threads follow the stored entries of the kept cells
+    (:func:`_threads`; ``requested``, if given, is used as it is)."""
     n, m = mdp.n_cells, mdp.n_partitions
     if len(live) != 1:  # measured: with several live states the search costs more than
         return _dense_step(mdp.matrix, blocked, m, pool, threads, len(live))  # it saves
@@ -203,6 +205,8 @@ def _restricted_step(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray,
     order = np.argsort(level, kind="stable")
     ranked = level[order]
     kept = order[:int(np.searchsorted(ranked, horizon, side="right"))]
+    per_cell = np.diff(mdp.matrix.indptr[::m])
+    threads = min(threads, _threads(requested, int(per_cell[kept].sum())))
     copied: list[Any] = []  # the rows of ``kept``, copied when a step first needs them
     inners: dict[int, tuple[bool, Step]] = {}
     last: list[Any] = [None, None, None]  # cells, W, result of the step before
