@@ -321,7 +321,7 @@ def main() -> int:
     cases = CASES
     if args.quick:
         cases = [c for c in cases if c not in LARGEST]
-    table, notes, met = [], [], True
+    table, notes, met, misses, large = [], [], True, [], []
     for kind, size, parts in cases:
         proc = subprocess.run([sys.executable, __file__, "--case", kind, str(size), str(parts),
                                "--repeats", str(args.repeats)], capture_output=True, text=True,
@@ -336,7 +336,11 @@ def main() -> int:
             ns = r["ours"] / H / (r["nnz"] * r["live"]) * 1e9
             storm = r.get("storm")
             speed = None if storm is None else storm / r["ours"]
-            met &= speed is not None and speed >= 3
+            if speed is not None and storm > 0.25:
+                large.append(speed)
+            if speed is not None and speed < 3:
+                misses.append(f"{label} {r['dfa']} {speed:.2f}x ({storm:.3f} s against "
+                              f"{r['ours']:.3f} s)")
             table.append([label, str(r["dfa"]), f"{r['z']}/{r['live']}", f"{r['nnz']:,}",
                           str(r["threads"]), f"{r['ours']:.3f}", f"{ns:.2f}",
                           "-" if storm is None else f"{storm:.3f}", ratio(storm, r["ours"]),
@@ -349,7 +353,15 @@ def main() -> int:
                 notes.append(f"{label} {r['dfa']}: {r['storm_note']}")
     notes.append(f"median of {args.repeats} runs of each tool, side by side in one process "
                  f"per case; H = {H}; Storm's model build is not timed")
-    notes.append(f">= 3x Storm on every row: {'yes' if met else 'NO'}")
+    met = met and not misses
+    notes.append(f">= 3x Storm on every row Storm could run: {'yes' if met else 'NO'}")
+    if misses:
+        notes.append("below 3x: " + "; ".join(misses) + ".  Why: on small products the fixed "
+                     "costs of a call -- the level search (a few passes over the matrix), "
+                     "the row copy and some twenty numpy calls a step -- weigh as much as "
+                     "the products themselves")
+    if large:
+        notes.append(f"rows where Storm needs more than 0.25 s: at least {min(large):.2f}x")
     emit("dp", f"DP over the product, H = {H}: nsverify vs Storm 2.0 (fair model)",
          ["case", "DFA", "Z/live", "nnz", "threads", "ours s", "ns/nnz/step", "Storm s",
           "Storm / ours", "max |diff|", "ours MB", "Storm MB", "Storm MB / ours",

@@ -142,6 +142,9 @@ def _lipschitz_small(doc: Doc) -> None:
     entry = doc["entries"][0]
     n = len(entry["regions"][0]["witness"])
     worst = max(sum(_parse(v) ** 2 for v in region["K"][0][:n]) for region in entry["regions"])
+    if worst == 0:  # every K' is 0: any negative bound is below it
+        entry["lipschitz"] = "-1/1"
+        return
     r = Fraction(math.sqrt(float(worst)))
     while r * r >= worst * (1 - Fraction(1, 10**12)):
         r *= 1 - Fraction(1, 2**45)

@@ -240,3 +240,12 @@ def test_both_expansions_are_the_reference_bit_for_bit(seed: int, rows: int,
         ours = _expand(row, col, mass, cols_d, mass_d, 7, truncation, compiled)
         for a, b in zip(ours, theirs, strict=True):
             assert a.dtype == b.dtype and np.array_equal(a.view(np.uint8), b.view(np.uint8))
+
+
+def test_the_smallest_positive_truncation_builds() -> None:
+    """truncation = 5e-324: 1 / truncation overflows a float, so the entry bound must not
+    compute it when the window binds anyway (review of issue 15)."""
+    task = loads_task((ROOT / "specs" / "integrator_n2.toml").read_text())
+    mdp = build_mdp(task, partitions={0: [0]}, options=KernelOptions(truncation=5e-324))
+    row = int(np.flatnonzero(mdp.available)[0])
+    assert abs(mdp.matrix[[row]].sum() + mdp.lost[row] - 1.0) < 1e-9

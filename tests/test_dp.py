@@ -279,3 +279,27 @@ def test_levels_are_the_breadth_first_distances(t: np.ndarray, horizon: int,
     history = dp_plan(mdp, dfa, labels, horizon, keep_history=True).history
     for k in range(horizon + 1):
         assert np.all(level[history[k][:, live] > 0] <= horizon - k)
+
+
+def test_levels_ignore_explicit_zero_entries_past_the_products() -> None:
+    """An explicitly stored 0.0 adds nothing to a product, so the transposed-graph search
+    must not count it as an edge either (review of issue 15); forward = 0 still starts."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from nsverify.planning.dp import _levels, live_states
+    from nsverify.planning.product import label_successors
+
+    matrix = sp.csr_array((np.array([0.0, 0.5, 1.0]), np.array([1, 2, 2], np.int32),
+                           np.array([0, 1, 2, 3], np.int32)), shape=(3, 3))
+    mdp = FiniteMDP(matrix, np.zeros(3), np.zeros(3), np.ones(3, dtype=bool), 3, 1)
+    dfa = compile_dfa("F b", [frozenset(), frozenset({"a"}), frozenset({"b"})])
+    labels = np.array([0, 0, 2])
+    live = int(np.flatnonzero(live_states(dfa))[0])
+    succ = label_successors(dfa, labels)[live]
+    accepting = np.zeros(dfa.n_states, dtype=bool)
+    accepting[list(dfa.accepting)] = True
+    with ThreadPoolExecutor(1) as pool:
+        for forward in (0, 1, 8):
+            assert _levels(mdp, succ, accepting, live, 3, pool, 1, forward).tolist() == [4, 1, 1]
+    reference = dp_plan(mdp, dfa, labels, 3, compact=True).values
+    assert np.array_equal(dp_plan(mdp, dfa, labels, 3).values, reference)

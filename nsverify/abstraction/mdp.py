@@ -109,7 +109,9 @@ def _entries_bound(task: Task, halves: tuple[int, ...], truncation: float) -> in
     ``>= truncation`` and sum to ``<= 1``) ``1 / truncation``."""
     window = math.prod(min(c, 2 * h + 1) for c, h in zip(task.state_grid.cells, halves,
                                                           strict=True))
-    return min(window, math.floor(1 / truncation)) if truncation > 0 else window
+    if truncation <= 0 or window * truncation <= 1:  # 1/truncation would not bind
+        return window
+    return min(window, math.floor(1 / truncation))
 
 
 def _sampled_entries(task: Task, mean: Callable[[np.ndarray, np.ndarray], np.ndarray],

@@ -136,6 +136,7 @@ def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
     graph (one scipy ``csr_tocsc`` pass, then every entry is visited at most once).
     The products run in ``threads`` blocks of cells on ``pool``."""
     n, m = mdp.n_cells, mdp.n_partitions
+    forward = max(1, forward)  # the first level is always found by a product
     matrix = mdp.matrix
     cellptr = np.ascontiguousarray(matrix.indptr[::m])
     indices = matrix.indices.astype(cellptr.dtype, copy=False)
@@ -167,16 +168,18 @@ def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
         return level
     colptr = np.empty(n + 1, dtype=cellptr.dtype)
     owners = np.empty(len(indices), dtype=cellptr.dtype)
-    _sparsetools.csr_tocsc(n, n, cellptr, indices, np.zeros(len(indices), dtype=np.int8),
-                           colptr, owners, np.empty(len(indices), dtype=np.int8))
+    positive = np.empty(len(indices), dtype=np.int8)  # as in the products: t > 0 only
+    _sparsetools.csr_tocsc(n, n, cellptr, indices, (matrix.data > 0).view(np.int8),
+                           colptr, owners, positive)
     for depth in range(forward + 1, horizon + 1):
         sizes = colptr[frontier + 1] - colptr[frontier]
         total = int(sizes.sum())
         if total == 0:
             break
         offsets = np.repeat(colptr[frontier] - (np.cumsum(sizes) - sizes), sizes)
+        entries = offsets + np.arange(total)
         reached = np.zeros(n, dtype=bool)
-        reached[owners[offsets + np.arange(total)]] = True
+        reached[owners[entries[positive[entries] != 0]]] = True
         new = np.flatnonzero(reached & (level > horizon))
         level[new] = depth
         frontier = new[stay[new]]
