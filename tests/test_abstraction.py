@@ -221,7 +221,7 @@ def test_both_expansions_are_the_reference_bit_for_bit(seed: int, rows: int,
     """The numpy and the compiled axis expansion return the reference's arrays bit for bit:
     the same kept children in the same order, and each parent's dropped mass summed in
     numpy's pairwise order -- windows wider than 8 and 128 slots included, and exact
-    zeros, subnormals and values at the threshold among the masses."""
+    zeros (of both signs), subnormals and values at the threshold among the masses."""
     from nsverify.abstraction.kernel import _expand
 
     rng = np.random.default_rng(seed)
@@ -229,6 +229,7 @@ def test_both_expansions_are_the_reference_bit_for_bit(seed: int, rows: int,
     mass_d[rng.random((rows, width)) < 0.1] = 0.0
     mass_d[rng.random((rows, width)) < 0.05] = 5e-324
     mass_d[rng.random((rows, width)) < 0.05] = truncation
+    mass_d[rng.random((rows, width)) < 0.05] = -0.0  # numpy's sums start from +0.0
     cols_d = rng.integers(0, 7, size=(rows, width))
     entries = int(rng.integers(0, 3 * rows))
     row = np.sort(rng.integers(0, rows, entries))

@@ -232,6 +232,9 @@ def test_integer_output_map_is_the_rational_composition(seed: int, hidden: tuple
             rows = mapped
         got = [[f.coefficient(d) for d in range(3)] for f in exact.output(pattern)]
         assert got == rows, pattern
+    for bad in ("", "1" * (sum(hidden) + 1), "2" * sum(hidden)):
+        with pytest.raises(ValueError, match="is not a pattern"):
+            exact.output(bad)
 
 
 def _line_task(tmp_path: Path) -> Path:

@@ -20,14 +20,16 @@ def expand(row: np.ndarray, col: np.ndarray, mass: np.ndarray, cols_d: np.ndarra
         np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The kept children (parent row, column, mass) and each parent's dropped mass, in
     two passes: count and sum the dropped mass, then fill."""
+    if mass.dtype != np.float64 or mass_d.dtype != np.float64:
+        raise TypeError("the compiled expansion computes float64 masses only")
     counts = np.zeros(len(row), dtype=np.int64)
     dropped = np.empty(len(row))
     _count_children(row, mass, np.ascontiguousarray(mass_d), truncation, counts, dropped)
     starts = np.zeros(len(row) + 1, dtype=np.int64)
     np.cumsum(counts, out=starts[1:])
     total = int(starts[-1])
-    parent_row = np.empty(total, dtype=row.dtype)
-    new_col = np.empty(total, dtype=np.int64)
+    parent_row = np.empty(total, dtype=row.dtype)  # numpy's result types, as in _expand
+    new_col = np.empty(total, dtype=np.result_type(col, cols_d))
     new_mass = np.empty(total)
     _fill_children(row, col, mass, np.ascontiguousarray(cols_d),
                    np.ascontiguousarray(mass_d), cells_d, truncation, starts, parent_row,
@@ -61,7 +63,7 @@ def _block_sum(a: np.ndarray, lo: int, n: int) -> float:  # pragma: no cover (co
     while i < n:
         res += a[lo + i]
         i += 1
-    return res
+    return 0.0 + res  # numpy's reduction starts from +0.0: a sum of -0.0s is +0.0
 
 
 @njit(nogil=True, cache=True)
