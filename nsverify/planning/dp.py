@@ -45,7 +45,6 @@ from nsverify.planning.product import label_successors
 __all__ = ["DPResult", "coreachable", "dp_plan", "initial_values", "live_states"]
 
 
-
 @dataclass(frozen=True, eq=False)
 class DPResult:
     policy: np.ndarray  # [H, N, Z] int32
@@ -117,6 +116,26 @@ def _threads(requested: int | None, work: int) -> int:
 Step = Callable[[np.ndarray, int], tuple[np.ndarray, np.ndarray]]  # (W, k) -> max, argmax
 
 
+def _balanced(per_cell: np.ndarray, lo: int, hi: int, pieces: int) -> list[tuple[int, int]]:
+    """Cells ``lo .. hi-1`` cut into at most ``pieces`` ranges of about equal stored
+    entries (``per_cell`` is the cumulative count of entries before each cell)."""
+    nnz = np.linspace(per_cell[lo], per_cell[hi], min(pieces, hi - lo) + 1)[1:-1]
+    return list(itertools.pairwise(np.unique(np.r_[lo, np.searchsorted(per_cell, nnz),
+                                                   hi]).tolist()))
+
+
+def _each(pool: ThreadPoolExecutor, work: Callable[[int, int], None],
+          spans: list[tuple[int, int]], threads: int) -> None:
+    """``work(lo, hi)`` for every span: on ``pool`` when there are several spans and
+    threads, else here (no thread hand-off)."""
+    if len(spans) <= 1 or threads == 1:
+        for lo, hi in spans:
+            work(lo, hi)
+    else:
+        for done in [pool.submit(work, lo, hi) for lo, hi in spans]:
+            done.result()
+
+
 FORWARD_LEVELS = 8  # levels found by products before the search transposes the graph
 
 
@@ -144,8 +163,7 @@ def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
     stay = succ == state
     source = accepting[succ].astype(np.float64)  # cells q' whose w can be positive
     frontier = np.zeros(0, dtype=np.int64)
-    cuts = np.searchsorted(cellptr, np.linspace(0, cellptr[-1], threads + 1)[1:-1])
-    blocks = list(itertools.pairwise(sorted({0, n, *cuts.tolist()})))
+    blocks = _balanced(cellptr, 0, n, threads)
     for depth in range(1, min(horizon, forward) + 1):
         hits = np.zeros(n)
 
@@ -153,11 +171,7 @@ def _levels(mdp: FiniteMDP, succ: np.ndarray, accepting: np.ndarray, state: int,
             _sparsetools.csr_matvec(hi - lo, n, cellptr[lo:hi + 1], indices, matrix.data, x,
                                     y[lo:hi])
 
-        if len(blocks) == 1:
-            product(*blocks[0])
-        else:
-            for done in [pool.submit(product, lo, hi) for lo, hi in blocks]:
-                done.result()
+        _each(pool, product, blocks, threads)
         new = np.flatnonzero((hits > 0) & (level > horizon))
         level[new] = depth
         frontier = new[stay[new]]
@@ -263,12 +277,9 @@ def _dense_step(matrix: Any, blocked: np.ndarray, m: int, pool: ThreadPoolExecut
     runs = [(0, n)] if runs is None else runs
     cells = sum(hi - lo for lo, hi in runs)
     pieces = max(1 if threads == 1 else 4 * threads, -(-cells * m * live * 8 // 2**22))
-    spans = []
-    for lo, hi in runs:
-        share = max(1, round(pieces * (hi - lo) / max(cells, 1)))
-        nnz = np.linspace(per_cell[lo], per_cell[hi], min(share, hi - lo) + 1)[1:-1]
-        bounds = np.unique(np.r_[lo, np.searchsorted(per_cell, nnz), hi]).tolist()
-        spans += list(itertools.pairwise(bounds))
+    spans = [span for lo, hi in runs
+             for span in _balanced(per_cell, lo, hi,
+                                   max(1, round(pieces * (hi - lo) / max(cells, 1))))]
     covered = cells == n
     masked = bool(blocked.any())
 
@@ -288,12 +299,7 @@ def _dense_step(matrix: Any, blocked: np.ndarray, m: int, pool: ThreadPoolExecut
             best[lo:hi] = arg
             value[lo:hi] = np.take_along_axis(q, arg[:, :, None], axis=2)[:, :, 0]
 
-        if len(spans) <= 1 or threads == 1:
-            for lo, hi in spans:
-                block(lo, hi)
-        else:
-            for done in [pool.submit(block, lo, hi) for lo, hi in spans]:
-                done.result()
+        _each(pool, block, spans, threads)
         return value, best
 
     return step
