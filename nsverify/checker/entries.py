@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 
 from nsverify.checker.exact import Ratio, RationalError, is_psd, parse_ratio, parse_rational
-from nsverify.checker.network import Affine, ExactNetwork, Point
+from nsverify.checker.network import Affine, ExactNetwork, Point, dot
 
 __all__ = ["EntryVerdict", "Rejected", "check_entry"]
 
@@ -142,8 +142,7 @@ def _check_lipschitz(claim: Any, outs: list[list[Affine]]) -> None:
         raise Rejected(f"lipschitz: {exc}") from None
     a, b = bound.numerator, bound.denominator
     for out in outs:
-        gram = [[sum(x * y for x, y in zip(fi.coeffs, fj.coeffs, strict=True)) for fj in out]
-                for fi in out]
+        gram = [[dot(fi.coeffs, fj.coeffs) for fj in out] for fi in out]
         top = (a * a) << (2 * out[0].scale) if out else 0
         if len(out) == 1:
             fine = bound >= 0 and top >= b * b * gram[0][0]

@@ -86,6 +86,13 @@ def _dyadic(values: np.ndarray) -> tuple[list[list[int]], int]:
     return [[num << (s - (d.bit_length() - 1)) for num, d in row] for row in ratios], s
 
 
+def _common_scale(scale: int, s: int, t: int) -> tuple[int, int, int]:
+    """For ``W = Wz / 2^s`` applied to a map over ``2^scale`` plus ``b = bz / 2^t``: the
+    result's exponent and the left shifts that bring ``Wz · map`` and ``bz`` to it."""
+    new = max(scale + s, t)
+    return new, new - scale - s, new - t
+
+
 Layer = tuple[list[list[int]], int, list[int], int]  # Wz, s, bz, t: W = Wz/2^s, b = bz/2^t
 State = tuple[list[list[int]], list[int], int]  # h = (A x + c) / 2^scale
 
@@ -111,8 +118,7 @@ class ExactNetwork:
         """Layer ``index``'s pre-activations given its input map ``state``."""
         wz, s, bz, t = self.layers[index]
         a, c, scale = state
-        new = max(scale + s, t)
-        up, ub = new - scale - s, new - t
+        new, up, ub = _common_scale(scale, s, t)
         cols = list(zip(*a, strict=True))
         out = []
         for row, bv in zip(wz, bz, strict=True):
@@ -189,9 +195,7 @@ class ExactNetwork:
         if prefix not in self._output_terms:
             wz, s, bz, t = self.layers[-1]
             pre = self._layer_pre(prefix)
-            scale = pre[0].scale if pre else 0
-            new = max(scale + s, t)
-            up, ub = new - scale - s, new - t
+            new, up, ub = _common_scale(pre[0].scale if pre else 0, s, t)
             self._output_terms[prefix] = ([([[(w * a) << up for a in (*f.coeffs, f.const)]
                                              for w, f in zip(row, pre, strict=True)], b << ub)
                                            for row, b in zip(wz, bz, strict=True)], new)
