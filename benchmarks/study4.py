@@ -59,8 +59,7 @@ import re
 import sys
 import tempfile
 import time
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -70,7 +69,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's nsverify
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # _tables
 from _tables import RESULTS, emit
-from study2 import PRETRAINED, SPECS
+from study2 import PRETRAINED, SPECS, kept_simulation
 
 from nsverify.abstraction import mean_function
 from nsverify.cli import main as cli
@@ -452,26 +451,6 @@ def read_study2(path: Path) -> tuple[dict[str, tuple[int, int]], str] | None:
     return out, run_line
 
 
-@contextmanager
-def kept_simulation() -> Iterator[dict[str, Any]]:
-    """While open, the Simulation that ``nsverify simulate`` computes is kept."""
-    import nsverify.commands.simulate as command
-
-    kept: dict[str, Any] = {}
-    inner = command.simulate
-
-    def keep(task: Task, runtime: Any, *args: Any, **kwargs: Any) -> Simulation:
-        kept["sim"] = inner(task, runtime, *args, **kwargs)
-        kept["transferred"] = len(runtime.transfer.added) if runtime.transfer else 0
-        return kept["sim"]  # type: ignore[no-any-return]
-
-    command.simulate = keep  # type: ignore[assignment]
-    try:
-        yield kept
-    finally:
-        command.simulate = inner
-
-
 def _cli(argv: Sequence[str], name: str, timings: dict[str, float]) -> int:
     print(f"\n=== {name}: nsverify {' '.join(argv)}", flush=True)
     start = time.perf_counter()
@@ -512,6 +491,8 @@ class Planner:
                         "planner: simulate --transfer", self.timings)
         if code or "sim" not in kept:
             return None
+        runtime, _ = kept.pop("runtime"), kept.pop("task")
+        kept["transferred"] = len(runtime.transfer.added) if runtime.transfer else 0
         kept.update(json.loads(summary.read_text()))
         sim: Simulation = kept["sim"]
         assert kept["successes"] == int(sim.success.sum())
