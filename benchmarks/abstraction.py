@@ -112,7 +112,7 @@ def run_alg6_case(n: int) -> dict[str, float]:
 def alg6_table(quick: bool) -> int:
     """Print and write benchmarks/results/abstraction_alg6.md (one process per case)."""
     from _alg6 import NEAREST, PAPER, SIZES, imitation_network
-    from _tables import emit, ratio
+    from harness import emit, ratio
 
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     rows = []
@@ -160,7 +160,7 @@ def main() -> int:
         print(json.dumps(run_case(args.case[0], int(args.case[1]), int(args.case[2]))))
         return 0
     sys.path.insert(0, str(Path(__file__).parent))
-    from _tables import emit, load
+    from harness import emit, load
 
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     print(f"start: {load()}")

@@ -27,7 +27,7 @@ SPEC = ROOT / "specs" / "dubins.toml"
 BASELINE = "dc16fc2"
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from _tables import emit, load, ratio  # noqa: E402
+from harness import emit, load, ratio  # noqa: E402
 
 
 def _library(folder: Path) -> Path:

@@ -26,7 +26,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _tables import emit, load, median_time, ratio
+from harness import emit, load, median_time, ratio
 
 from nsverify.logic import compile_dfa, parse_cosafe
 from nsverify.logic.interop import to_spot

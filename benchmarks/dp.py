@@ -36,8 +36,8 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _tables import emit, load, median_time, ratio
 from abstraction import LARGEST, TABLE1, dubins_spec
+from harness import emit, load, median_time, ratio
 
 from nsverify.geometry import Box, label_cells
 from nsverify.logic import compile_dfa, parse_cosafe

@@ -22,7 +22,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks._tables import commit, emit, load  # noqa: E402
+from benchmarks.harness import commit, emit, load  # noqa: E402
 from nsverify.cli import main  # noqa: E402
 
 FIGURES = {"trajectories.png": "dubins_simulation.png", "values.png": "dubins_values.png"}

@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
-from _tables import commit, emit, load, ratio  # noqa: E402
+from harness import commit, emit, load, ratio  # noqa: E402
 
 TAU = 2.0 ** -30  # RUNTIME_TOLERANCE: the mean box is widened by τ Σ|B| = 10 τ
 CHUNK = 2048  # rows per block of the plain solver (about 26 MB per joint array)

@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 THREADS = os.environ.get("OMP_NUM_THREADS", "unset")
 
-from benchmarks._tables import commit, emit, load  # noqa: E402
+from benchmarks.harness import commit, emit, load  # noqa: E402
 
 RUNS = 2000
 ONE_CELL = ("initial = [ { lower = [-10.0, -10.0], upper = [-5.0, -5.0] } ]",

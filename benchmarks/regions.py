@@ -34,7 +34,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _tables import emit, load, median_time, ratio
+from harness import emit, load, median_time, ratio
 
 from nsverify.nn import ReluNetwork, random_library, save_library
 from nsverify.spec import load_task

@@ -33,7 +33,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from _tables import RESULTS, emit
+from harness import RESULTS, emit
 
 from nsverify.artifacts import load_public_key
 from nsverify.cli import main as cli

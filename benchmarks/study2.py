@@ -41,8 +41,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's nsverify
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # _tables
-from _tables import RESULTS, emit
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # harness
+from harness import RESULTS, emit
 
 from nsverify.cli import main as cli
 from nsverify.commands.demo import FULL, copy_pretrained

@@ -34,8 +34,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's nsverify
-sys.path.insert(0, str(Path(__file__).resolve().parent))  # _tables, study2
-from _tables import RESULTS, emit
+sys.path.insert(0, str(Path(__file__).resolve().parent))  # harness, study2
+from harness import RESULTS, emit
 from study2 import (
     SPECS,
     box_text,
