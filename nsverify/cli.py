@@ -609,6 +609,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except MemoryError as exc:
         print(_out_of_memory(exc), file=sys.stderr)
         return 2
+    except ModuleNotFoundError as exc:
+        print(_missing_module(exc), file=sys.stderr)
+        return 2
     except Exception as exc:
         print(_internal_error(exc), file=sys.stderr)
         return 3
@@ -621,6 +624,21 @@ def _out_of_memory(exc: MemoryError) -> str:
     return (f"error: out of memory{detail}; {format_bytes(available_bytes())} is available "
             "(MemAvailable)\nhint: the input is too large for this machine: use a coarser "
             "grid, fewer partitions or entries, a shorter horizon or fewer episodes.")
+
+
+#: Optional packages a command may need, and the extra of nsverify that installs each.
+EXTRAS = {"distributed": "distributed", "dask": "distributed", "stormpy": "peers",
+          "spot": "peers", "stable_baselines3": "peers"}
+
+
+def _missing_module(exc: ModuleNotFoundError) -> str:
+    """A package this command needs is not installed: say which, and how to install it."""
+    name = (exc.name or "").split(".")[0]
+    extra = EXTRAS.get(name)
+    how = (f"pip install 'nsverify[{extra}]'" if extra else
+           "reinstall nsverify (pip install .), which installs its dependencies")
+    return (f"error: this command needs the Python package {name or str(exc)!r}, which is "
+            f"not installed\nhint: {how}")
 
 
 def _internal_error(exc: Exception) -> str:

@@ -65,8 +65,9 @@ __all__ = ["FULL", "PRETRAINED_FILES", "Scenario", "copy_pretrained", "default_s
 
 
 def default_specs_dir() -> Path:
-    """The ``specs/`` folder of the source checkout nsverify was installed from."""
-    return Path(__file__).resolve().parents[2] / "specs"
+    """The shipped specs, installed with the package (``nsverify/specs``; the checkout's
+    ``specs/`` is a link to it)."""
+    return Path(__file__).resolve().parents[1] / "specs"
 
 
 @dataclass(frozen=True)
