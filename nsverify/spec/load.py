@@ -416,7 +416,7 @@ def _training(w: _Where, raw: Any, grid: StateGrid, ctrl: ControllerGrid) -> Tra
     """The optional ``[training]`` table; a user cost is loaded and evaluated once here."""
     key = "[training]"
     t = w.table(raw, key, {"hidden", "episodes", "steps", "w1", "w2", "cost", "max_iter",
-                           "seed"}, set())
+                           "seed", "episode"}, set())
     default = TrainingConfig()
     hidden = t.get("hidden", list(default.hidden))
     if not isinstance(hidden, list) or not hidden:
@@ -437,8 +437,13 @@ def _training(w: _Where, raw: Any, grid: StateGrid, ctrl: ControllerGrid) -> Tra
     if not isinstance(cost, str):
         raise w.error(f"{key}.cost", f"must be a string, got {cost!r}")
     _probe_cost(w, cost, grid, ctrl)
+    episode = t.get("episode", default.episode)
+    if episode not in ("cell", "rollout"):
+        raise w.error(f"{key}.episode", f"must be \"cell\" or \"rollout\", got {episode!r}",
+                      hint='"cell": an episode ends when the state leaves the network\'s cell; '
+                           '"rollout": `steps` steps of the closed loop (the paper\'s).')
     return TrainingConfig(widths, counts["episodes"], counts["steps"], weights["w1"],
-                          weights["w2"], cost, counts["max_iter"], counts["seed"])
+                          weights["w2"], cost, counts["max_iter"], counts["seed"], episode)
 
 
 def _probe_cost(w: _Where, cost: str, grid: StateGrid, ctrl: ControllerGrid) -> None:

@@ -47,7 +47,8 @@ class TrainingConfig:
     """The optional ``[training]`` table (Alg. 1-2); the defaults are those of docs/spec.md.
 
     Rewards are ``r(x, u) = -w1 c(x, u) - w2 ||u - κ(x)||`` with ``κ(x) = ct(P) [x; 1]``;
-    ``cost`` is ``"energy"`` (``c = ||u||²``) or ``"package.module:function"``.
+    ``cost`` is ``"energy"`` (``c = ||u||²``) or ``"package.module:function"``;
+    ``episode`` says when an episode ends (:mod:`nsverify.training.env`).
     """
 
     hidden: tuple[int, ...] = (6,)
@@ -58,6 +59,7 @@ class TrainingConfig:
     cost: str = "energy"
     max_iter: int = 10
     seed: int = 0
+    episode: str = "cell"  # "cell" (ends on leaving q) or "rollout" (the paper's)
 
 
 @dataclass(frozen=True, eq=False)

@@ -6,12 +6,21 @@ at a uniform point of ``q_i``; each step applies ``u``, receives
     r(x, u) = -w1 c(x, u) - w2 ||u - κ(x)||,    κ(x) = ct(P_i) [x; 1],
 
 and moves by ``x' = f(x, u) + μ_g(x, u) + σ ε`` (the nominal model plus the GP mean where
-the spec has one, with the spec's noise; periodic axes wrap).  The episode stops when
-``x'`` leaves ``q_i`` (the cell the network is responsible for) or after ``steps`` steps.
-Both ends are terminal: the objective is the return of the capped episode itself, so
-with the default ``steps = 1`` it is the one-step reward and its optimum has a closed
-form.  Every random number comes from the network's own generator, so a network's
-episodes never depend on which other networks share its batch.
+the spec has one, with the spec's noise; periodic axes wrap).  How long an episode lasts
+is the spec's ``[training].episode`` (:data:`EPISODES`):
+
+* ``"cell"`` (the default): it stops when ``x'`` leaves ``q_i`` (the cell the network is
+  responsible for) or after ``steps`` steps.  With the default ``steps = 1`` an episode
+  is one transition, its objective the one-step reward, whose optimum has a closed form.
+* ``"rollout"`` (the paper's setting): a rollout of ``steps`` steps (the task horizon H,
+  say) of the closed loop ``x_{t+1} = f(x_t, NN(x_t)) + ...`` from the sampled state of
+  ``q_i``, the network acting wherever the state goes; the rewards of all steps add up
+  to the episode's return.  It stops early only if the state leaves the state space X
+  (where the model and the grid are defined).
+
+Both ends are terminal: the objective is the return of the capped episode itself.
+Every random number comes from the network's own generator, so a network's episodes
+never depend on which other networks share its batch.
 """
 
 from __future__ import annotations
@@ -25,8 +34,10 @@ from nsverify.geometry import StateGrid, kappa
 from nsverify.spec.model import Task, TrainingConfig
 from nsverify.training.cost import CostFn, build_cost
 
-__all__ = ["Batch", "Cells", "Dynamics", "cells_of", "dynamics_of", "generators", "reward",
-           "step"]
+__all__ = ["EPISODES", "Batch", "Cells", "Dynamics", "cells_of", "continues", "dynamics_of",
+           "generators", "reward", "step"]
+
+EPISODES = ("cell", "rollout")  # the values of [training].episode (module docstring)
 
 Mean = Callable[[np.ndarray, np.ndarray], np.ndarray]
 
@@ -101,6 +112,12 @@ class Dynamics:
     w1: float
     w2: float
     steps: int
+    episode: str = "cell"  # one of EPISODES
+
+    @property
+    def rollout(self) -> bool:
+        """Episodes run on outside the network's cell (the paper's setting)."""
+        return self.episode == "rollout"
 
 
 def dynamics_of(task: Task, config: TrainingConfig) -> Dynamics:
@@ -108,7 +125,7 @@ def dynamics_of(task: Task, config: TrainingConfig) -> Dynamics:
 
     return Dynamics(mean_function(task), np.asarray(task.dynamics.noise_std, dtype=np.float64),
                     task.state_grid, build_cost(config.cost), config.w1, config.w2,
-                    config.steps)
+                    config.steps, config.episode)
 
 
 def generators(seed: int, pairs: Sequence[tuple[int, int]],
@@ -148,9 +165,15 @@ class Batch:
 
 def step(dyn: Dynamics, cells: Cells, x: np.ndarray, u: np.ndarray,
          noise: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """One transition of every episode: (x', r, still in q)."""
+    """One transition of every episode: (x', r, the cell of x' (-1 outside X))."""
     lsize, bsize, n = x.shape
     flat_x, flat_u = x.reshape(lsize * bsize, n), u.reshape(lsize * bsize, -1)
     nxt = dyn.grid.wrap(dyn.mean(flat_x, flat_u) + dyn.sigma * noise.reshape(-1, n))
-    inside = dyn.grid.abs(nxt).reshape(lsize, bsize) == cells.q[:, None]
-    return nxt.reshape(lsize, bsize, n), reward(dyn, cells, x, u), inside
+    where = dyn.grid.abs(nxt).reshape(lsize, bsize)
+    return nxt.reshape(lsize, bsize, n), reward(dyn, cells, x, u), where
+
+
+def continues(dyn: Dynamics, cells: Cells, where: np.ndarray) -> np.ndarray:
+    """[L, B]: whether an episode goes on from a state in cell ``where`` (see
+    :func:`step`): still in its network's cell, or (``"rollout"``) still in X."""
+    return where >= 0 if dyn.rollout else where == cells.q[:, None]

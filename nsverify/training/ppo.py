@@ -23,6 +23,12 @@ networks (each one's step size would depend on the others), and its GAE function
 would fit but brings torchrl and tensordict for a ten-line recursion.  So the loss, GAE
 and per-network clipping are written out here, compactly.
 
+With ``[training].episode = "rollout"`` most steps of a capped rollout may lie past its
+end (the state left X) and most of its states outside q: the gradient steps then see
+each network's live samples only (gathered, padded to the batch's largest count with
+weight 0), and the partition hinge loss -- which needs the Jacobian -- only the samples
+in q.  One-transition episodes keep the plain full-batch arithmetic.
+
 All arithmetic is float64.  Random numbers come from per-network numpy generators
 (:mod:`nsverify.training.env`), so runs are bit-for-bit reproducible on CPU.
 """
@@ -36,7 +42,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from nsverify.nn.network import ReluNetwork
-from nsverify.training.env import Batch, Cells, Dynamics, step
+from nsverify.training.env import Batch, Cells, Dynamics, continues, step
 
 if TYPE_CHECKING:
     import torch
@@ -257,6 +263,7 @@ class Rollout:
     log_prob: torch.Tensor  # [L, N]
     reward: np.ndarray  # [L, B, T]
     alive: np.ndarray  # [L, B, T] the step was taken
+    in_cell: torch.Tensor | None = None  # [L, N] 1.0 where x_t lies in q ("rollout" only)
 
 
 def _log_prob(mean: torch.Tensor, log_std: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
@@ -268,12 +275,14 @@ def _log_prob(mean: torch.Tensor, log_std: torch.Tensor, y: torch.Tensor) -> tor
 
 def rollout(learner: Learner, cells: Cells, dyn: Dynamics, batch: Batch,
             device: str = "cpu") -> Rollout:
+    """B episodes per network under the current policy (see :mod:`nsverify.training.env`
+    for when an episode ends)."""
     import torch
 
     x = start = batch.starts(cells)
     lsize, bsize, steps = batch.action_noise.shape[:3]
-    alive = np.ones((lsize, bsize), dtype=bool)
-    zs, ys, rewards, alives = [], [], [], []
+    alive = in_q = np.ones((lsize, bsize), dtype=bool)
+    zs, ys, rewards, alives, in_qs = [], [], [], [], []
     scale, offset = cells.scale[:, None, :], cells.offset[:, None, :]
     std = torch.exp(learner.log_std.detach()).unsqueeze(1)
     for t in range(steps):
@@ -282,12 +291,14 @@ def rollout(learner: Learner, cells: Cells, dyn: Dynamics, batch: Batch,
             mean = _mlp(learner.policy, torch.from_numpy(z).to(device))
             y = mean + std * torch.from_numpy(batch.action_noise[:, :, t]).to(device)
         u = offset + scale * y.cpu().numpy()
-        nxt, r, inside = step(dyn, cells, x, u, batch.state_noise[:, :, t])
+        nxt, r, where = step(dyn, cells, x, u, batch.state_noise[:, :, t])
         zs.append(z)
         ys.append(y)
         rewards.append(r)
         alives.append(alive)
-        alive = alive & inside
+        in_qs.append(in_q)
+        alive = alive & continues(dyn, cells, where)
+        in_q = where == cells.q[:, None]
         x = np.where(alive[..., None], nxt, start)
     z_all = np.stack(zs, axis=1).reshape(lsize, steps * bsize, -1)
     tfeat = np.repeat(np.arange(steps) / steps, bsize)[None, :, None].repeat(lsize, 0)
@@ -295,8 +306,11 @@ def rollout(learner: Learner, cells: Cells, dyn: Dynamics, batch: Batch,
     actions = torch.stack(ys, dim=1).reshape(lsize, steps * bsize, -1)
     with torch.no_grad():
         log_prob = _log_prob(_mlp(learner.policy, inputs), learner.log_std, actions)
+    in_cell = torch.from_numpy(np.stack(in_qs, axis=1).reshape(lsize, -1).astype(np.float64)
+                               ).to(device) if dyn.rollout else None
     return Rollout(inputs, torch.cat([inputs, torch.from_numpy(tfeat).to(device)], -1),
-                   actions, log_prob, np.stack(rewards, axis=-1), np.stack(alives, axis=-1))
+                   actions, log_prob, np.stack(rewards, axis=-1), np.stack(alives, axis=-1),
+                   in_cell)
 
 
 def gae(reward: np.ndarray, value: np.ndarray, alive: np.ndarray, gamma: float,
@@ -413,9 +427,51 @@ def partition_excess(mean: torch.Tensor, slope: torch.Tensor, z: torch.Tensor,
     return (torch.relu(lo - k) + torch.relu(k - hi)).div(hi - lo).sum((-1, -2))
 
 
-def update(learner: Learner, roll: Rollout, options: PPOOptions, parts: Partitions,
-           device: str = "cpu") -> None:
-    """One PPO update (``epochs`` full-batch gradient steps) of every network."""
+@dataclass(frozen=True, eq=False)
+class _Samples:
+    """What the gradient steps of one update see, [L, K] per network; ``hinge`` holds the
+    inputs and weights of the partition hinge loss where it is not on every sample."""
+
+    inputs: torch.Tensor
+    value_inputs: torch.Tensor
+    actions: torch.Tensor
+    log_prob: torch.Tensor
+    advantage: torch.Tensor
+    target: torch.Tensor
+    mask: torch.Tensor
+    hinge: tuple[torch.Tensor, torch.Tensor] | None = None
+
+
+def _gather(keep: np.ndarray, *tensors: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+    """Per network, the samples where ``keep`` [L, N] holds, in order, padded with the
+    first sample up to the largest count (weight 0): the tensors [L, K, ...] and the
+    weights [L, K]."""
+    import torch
+
+    count = keep.sum(axis=1)
+    width = max(int(count.max()), 1)
+    order = np.argsort(~keep, axis=1, kind="stable")[:, :width]
+    real = np.arange(width)[None, :] < count[:, None]
+    idx = torch.from_numpy(np.where(real, order, 0))
+    out = [torch.take_along_dim(t, idx.reshape(*idx.shape, *([1] * (t.dim() - 2))), dim=1)
+           for t in tensors]
+    return out, torch.from_numpy(real.astype(np.float64)).to(tensors[0].device)
+
+
+def _rollout_samples(samples: _Samples, roll: Rollout) -> _Samples:
+    """A rollout's live samples only (most steps of a capped rollout may be past its end),
+    and its samples in q for the hinge loss."""
+    assert roll.in_cell is not None
+    alive = _t_major(roll.alive)
+    (inputs, value_inputs, actions, log_prob, adv, target), mask = _gather(
+        alive, samples.inputs, samples.value_inputs, samples.actions, samples.log_prob,
+        samples.advantage, samples.target)
+    (hinge,), weight = _gather(alive & (roll.in_cell.cpu().numpy() > 0), samples.inputs)
+    return _Samples(inputs, value_inputs, actions, log_prob, adv, target, mask, (hinge, weight))
+
+
+def _samples(learner: Learner, roll: Rollout, options: PPOOptions, device: str) -> _Samples:
+    """The advantages (GAE, normalised per network) and value targets of a rollout."""
     import torch
 
     if learner.return_mean is None:
@@ -434,16 +490,43 @@ def update(learner: Learner, roll: Rollout, options: PPOOptions, parts: Partitio
     mean = (adv * mask).sum(1, keepdim=True) / count[:, None]
     std = torch.sqrt((((adv - mean) * mask) ** 2).sum(1, keepdim=True) / count[:, None])
     adv = (adv - mean) / (std + 1e-8)
+    out = _Samples(roll.inputs, roll.value_inputs, roll.actions, roll.log_prob, adv, target,
+                   mask)
+    return out if roll.in_cell is None else _rollout_samples(out, roll)
+
+
+def _loss(learner: Learner, s: _Samples, options: PPOOptions,
+          parts: Partitions) -> torch.Tensor:
+    """The summed per-network PPO loss (clipped surrogate, value, partition hinge)."""
+    import torch
+
+    count = s.mask.sum(1)
+    sample_hinge: torch.Tensor | float = 0.0
+    if s.hinge is None:  # every sample is in q
+        mean_now, slope = _forward_pieces(learner.policy, s.inputs)
+        sample_hinge = options.partition_coef * partition_excess(mean_now, slope, s.inputs,
+                                                                 parts)
+    else:
+        mean_now = _mlp(learner.policy, s.inputs)
+    logp = _log_prob(mean_now, learner.log_std, s.actions)
+    policy_loss = clipped_surrogate(torch.exp(logp - s.log_prob), s.advantage, options.clip)
+    value_loss = (_mlp(learner.value, s.value_inputs)[..., 0] - s.target) ** 2
+    per_net = ((policy_loss + options.value_coef * value_loss + sample_hinge) * s.mask
+               ).sum(1) / count
+    if s.hinge is not None:  # the hinge on the samples in q only
+        inside, weight = s.hinge
+        excess = partition_excess(*_forward_pieces(learner.policy, inside), inside, parts)
+        per_net = per_net + options.partition_coef * (excess * weight).sum(1) / count
+    return (per_net - options.entropy_coef * learner.log_std.sum(1)).sum()
+
+
+def update(learner: Learner, roll: Rollout, options: PPOOptions, parts: Partitions,
+           device: str = "cpu") -> None:
+    """One PPO update (``epochs`` full-batch gradient steps) of every network."""
+    samples = _samples(learner, roll, options, device)
     params = learner.optimizer.params
     for _ in range(options.epochs):
-        mean_now, slope = _forward_pieces(learner.policy, roll.inputs)
-        logp = _log_prob(mean_now, learner.log_std, roll.actions)
-        policy_loss = clipped_surrogate(torch.exp(logp - roll.log_prob), adv, options.clip)
-        value_loss = (_mlp(learner.value, roll.value_inputs)[..., 0] - target) ** 2
-        excess = partition_excess(mean_now, slope, roll.inputs, parts)
-        per_net = ((policy_loss + options.value_coef * value_loss +
-                    options.partition_coef * excess) * mask).sum(1) / count
-        loss = (per_net - options.entropy_coef * learner.log_std.sum(1)).sum()
+        loss = _loss(learner, samples, options, parts)
         learner.optimizer.zero_grad()
         loss.backward()  # type: ignore[no-untyped-call]
         _clip_per_network(params, options.max_grad_norm)
