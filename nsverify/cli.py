@@ -248,13 +248,17 @@ def _add_bound(sub: Sub) -> None:
     p.add_argument("--target-epsilon", type=_epsilon, metavar="E",
                    help="also report the grid refinement that brings the bound below E")
     p.add_argument("--json", action="store_true", help="print one JSON object (docs/guarantees.md)")
+    p.add_argument("--no-interval", action="store_true",
+                   help="only the Theorem 1/2 constants and bounds: skip the proved interval "
+                        "(the IMDP and its check; the longest part on large grids)")
     _force(p, "an existing --pairs-out file")
     _workers(p)
     _scheduler(p)
     _no_cache(p)
     p.set_defaults(run=lambda a: _lazy("bound", "run_bound")(
         a.spec, a.library, a.certificate, a.plan, a.target_epsilon, a.json, a.workers,
-        a.public_key, a.model, a.no_cache, a.all_pairs, a.pairs_out, a.force, a.scheduler))
+        a.public_key, a.model, a.no_cache, a.all_pairs, a.pairs_out, a.force, a.scheduler,
+        not a.no_interval))
 
 
 def _add_keygen(sub: Sub) -> None:

@@ -153,6 +153,13 @@ def test_bound_cli_json(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> N
     assert main(["bound", str(spec), "--library", str(tmp_path / "fixed"), "--certificate",
                  str(tmp_path / "fixed" / "certificate.json"), "--target-epsilon", "0.1"]) == 0
     assert "divide η_q and η_P by" in capsys.readouterr().out
+    assert doc["imdp"]["verified"] and doc["initial"][0]["sound_lower"] is not None
+    assert main(["bound", str(spec), "--library", str(tmp_path / "fixed"), "--certificate",
+                 str(tmp_path / "fixed" / "certificate.json"), "--json", "--no-interval"]) == 0
+    bare = json.loads(capsys.readouterr().out)
+    assert bare["imdp"] is None and bare["bound_theorem1"] == doc["bound_theorem1"]
+    assert all(r["sound_lower"] is None and r["sound_upper"] is None for r in bare["initial"])
+    assert main(["bound", str(spec), "--all-pairs", "--no-interval"]) == 2
 
 
 FACE_SPEC = """

@@ -45,11 +45,13 @@ class StrictError(ValueError):
 
 
 def _pairs(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
-    out: dict[str, Any] = {}
-    for key, value in pairs:
-        if key in out:
-            raise StrictError(f"duplicate key {key!r} in a JSON object")
-        out[key] = value
+    out = dict(pairs)  # one C call; fewer keys than pairs means a key came twice
+    if len(out) != len(pairs):
+        seen: set[str] = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise StrictError(f"duplicate key {key!r} in a JSON object")
+            seen.add(key)
     return out
 
 

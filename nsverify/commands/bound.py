@@ -270,8 +270,12 @@ def run_bound(spec: str, library: str | None, certificate: str | None, plan: str
               target: float | None, as_json: bool, workers: int = 1,
               public_key: str | None = None, model: str | None = None,
               no_cache: bool = False, all_pairs: bool = False, pairs_out: str | None = None,
-              force: bool = False, scheduler: str | None = None) -> int:
+              force: bool = False, scheduler: str | None = None,
+              interval: bool = True) -> int:
     _check_options(library, certificate, plan, target, model, all_pairs, pairs_out)
+    if not interval and (all_pairs or library is None):
+        raise UsageError("--no-interval leaves nothing to report with --all-pairs or "
+                         "without --library", hint="drop --no-interval")
     if pairs_out is not None:
         check_outputs([*spec_inputs(spec), *library_input(library),
                        *file_input("the certificate", certificate),
@@ -307,6 +311,8 @@ def run_bound(spec: str, library: str | None, certificate: str | None, plan: str
     doc["policy"] = "robust" if all_pairs else "plan" if plan is not None else "dp"
     if target is not None:
         doc["refinement"] = refinement_factor(constants, target)
+    if not interval:
+        return _theorem_only(console, doc, target, constants, runnable, as_json)
     proved = planned.proved or _proved(task, spec, certificate, report, planned, console, on)
     add_proved(doc, proved)
     if all_pairs:
@@ -320,6 +326,21 @@ def run_bound(spec: str, library: str | None, certificate: str | None, plan: str
     if all_pairs:
         _print_pairs(console, doc, pairs_out)
     return 1 if proved.failed else 0
+
+
+def _theorem_only(console: Console, doc: dict[str, Any], target: float | None,
+                  constants: Constants, runnable: Runnable, as_json: bool) -> int:
+    """``--no-interval``: the Theorem 1/2 report alone (in JSON ``imdp`` is null and every
+    initial cell's ``sound_lower`` / ``sound_upper`` too: nothing is proved about them)."""
+    doc["imdp"] = None
+    for row in doc.get("initial", []):
+        row["sound_lower"] = row["sound_upper"] = None
+    if as_json:
+        print(json.dumps(doc, sort_keys=True))
+    else:
+        _print(console, doc, target, constants, runnable)
+        console.print("the proved interval was not computed (--no-interval)")
+    return 0
 
 
 def _library_report(task: Task, spec: str, library: str, certificate: str, workers: int,

@@ -4,7 +4,7 @@ Stages, each a real command run in this process (its output is shown as it runs)
 
 1. the library: on the toy example (``--quick``) ``train`` trains every pair (Alg. 1,
    2).  On the Dubins scenario, training the 5,168 pairs the shipped training tasks'
-   plans use (Alg. 4) takes about 4 minutes on 2 cores, over the demo's 3-minute budget,
+   plans use (Alg. 4) takes minutes on 2 cores, beyond the demo's budget,
    so the demo starts from the shipped networks of exactly that run
    (``specs/pretrained/dubins``: manifest, weights and training record, no certificate)
    and certifies them afresh with ``check-library``; ``--train`` trains them instead.
@@ -13,7 +13,9 @@ Stages, each a real command run in this process (its output is shown as it runs)
    wrote;
 3. ``keygen``, ``plan``, ``verify-plan --recheck`` -- a freshly generated key, the DP of
    Alg. 3 over the certified pairs, the signed plan verified and re-derived;
-4. ``bound`` -- the Theorem 1/2 constants and guaranteed lower bounds;
+4. ``bound`` -- the Theorem 1/2 constants and guaranteed lower bounds (on Dubins with
+   ``--no-interval``: at its grid the proved interval is near [0, 1], and the report
+   says why);
 5. ``simulate`` -- closed-loop runs on the true kernel, with the workspace and value
    figures;
 6. (not with ``--quick``) the proved interval on the 2-D robot (``specs/robot2d_fine.toml``,
@@ -24,9 +26,8 @@ Stages, each a real command run in this process (its output is shown as it runs)
 
 ``DIR/report.md`` lists every command, its key figures and every artifact's sha256, and
 puts the three numbers side by side: V̂_0 (the abstract model's value), the formal lower
-bound (or "vacuous"), and the Clopper-Pearson interval of the simulated rate, with the
-proved interval of the Dubins plan (``bound``'s, kept in ``DIR/bound.json``: near 0 at
-this grid, and the report says why); then the robot's proved interval, without and
+bound (or "vacuous"), and the Clopper-Pearson interval of the simulated rate; then the
+robot's proved interval, without and
 with its certified networks, beside V̂_0, Theorem 1 and its simulated rate.
 
 ``DIR`` is a folder output like any other (:func:`~nsverify.commands.paths.check_outputs`):
@@ -79,6 +80,7 @@ class Scenario:
     runs: int
     pretrained: str | None = None  # a library folder under specs/, trained by `train_argv`
     robot: bool = False  # also the proved-interval scenario (_robot_steps)
+    bound_options: tuple[str, ...] = ()  # extra options of the scenario's `bound` step
 
     def train_argv(self, folder: Path, lib: str) -> list[str]:
         """The ``nsverify train`` command line (the spec's [training] options)."""
@@ -87,8 +89,11 @@ class Scenario:
                 *(["--tasks", *tasks] if tasks else [])]
 
 
+# The Dubins bound skips the proved interval (--no-interval): on this grid it proves
+# nothing above 0 (the report says why) and costs most of a minute; the robot scenario
+# is where the demo shows the interval.
 FULL = Scenario("dubins.toml", ("dubins_c0.toml", "dubins_c1.toml"), 1000, "pretrained/dubins",
-                robot=True)
+                robot=True, bound_options=("--no-interval",))
 QUICK = Scenario("toy_t1.toml", (), 500)
 PRETRAINED_FILES = ("manifest.json", "weights.safetensors", "training.json")
 
@@ -175,9 +180,9 @@ def _steps(folder: Path, out: Path, scenario: Scenario, shipped: bool) -> list[l
         ["keygen", "-o", key],
         ["plan", spec, "--library", lib, "--certificate", cert, "--key", key, "-o", plan],
         ["verify-plan", plan, "--public-key", f"{key}.pub", "--spec", spec, "--library", lib,
-         "--certificate", cert, "--recheck"],
+         "--certificate", cert, "--recheck", "--workers", "2"],
         ["bound", spec, "--library", lib, "--certificate", cert, "--plan", plan,
-         "--public-key", f"{key}.pub", "--json"],
+         "--public-key", f"{key}.pub", "--json", *scenario.bound_options],
         ["simulate", plan, "--library", lib, "--spec", spec, "--public-key", f"{key}.pub",
          "--episodes", str(scenario.runs), "--plot", str(out / "trajectories.png"),
          "--value-plot", str(out / "values.png"), "--summary", str(out / "simulation.json")],
@@ -324,8 +329,8 @@ def _origin(out: Path, scenario: Scenario, shipped: bool) -> list[str]:
         return ["## Library", "", f"Trained in this run: `{train}`.", ""]
     digest = sha256_hex((out / "library" / "weights.safetensors").read_bytes())
     return ["## Library", "",
-            f"Not trained in this run: training takes about 4 minutes on 2 cores, over the "
-            f"demo's 3-minute budget.  The networks are the shipped output of `{train}` "
+            f"Not trained in this run: training takes minutes on 2 cores, beyond the "
+            f"demo's budget.  The networks are the shipped output of `{train}` "
             f"(`specs/{scenario.pretrained}`, weights sha256 `{digest}`), with no "
             "certificate: `check-library` certified them in this run and "
             "`check-certificate` checked that certificate exactly.  "
@@ -394,9 +399,13 @@ def _interval_text(interval: tuple[float, float] | None) -> str:
 
 
 def _dubins_proved_row(path: Path) -> list[str]:
+    interval = _proved_interval(_read_json(path))
+    if interval is None:
+        return ["| proved interval (IMDP) | not computed (`bound --no-interval`) | see "
+                "below: at this grid it proves nothing useful |"]
     return [f"| proved interval (IMDP; smallest lower, largest upper over the initial cells) "
-            f"| {_interval_text(_proved_interval(_read_json(path)))} | proved under the "
-            "model's assumptions, the trusted checker's numbers (see below) |"]
+            f"| {_interval_text(interval)} | proved under the model's assumptions, the "
+            "trusted checker's numbers (see below) |"]
 
 
 def _robot_lines(folder: Path, out: Path) -> list[str]:
@@ -440,23 +449,22 @@ def _robot_lines(folder: Path, out: Path) -> list[str]:
 
 
 def _dubins_lines(path: Path) -> list[str]:
-    """Why the Dubins scenario's proved interval is vacuous at its grid."""
-    doc = _read_json(path)
-    interval = _proved_interval(doc)
-    imdp = doc.get("imdp", {}) if isinstance(doc, dict) else {}
-    timing = f" (IMDP: producer {imdp['seconds_producer']:.0f} s, checker " \
-             f"{imdp['seconds_checker']:.0f} s)" if "seconds_checker" in imdp else ""
+    """Why the Dubins scenario's proved interval is not worth computing at its grid (and
+    what it says when it was computed, e.g. ``bound`` without ``--no-interval``)."""
+    interval = _proved_interval(_read_json(path))
+    said = ("The demo's `bound --no-interval` does not compute the Dubins plan's proved "
+            "interval" if interval is None else
+            f"`bound` proves {_interval_text(interval)} for the Dubins plan's initial cells")
     return ["## The Dubins scenario's proved interval", "",
-            f"`bound` proves {_interval_text(interval)} for the Dubins plan's initial "
-            f"cells{timing}: near 0 below, as expected at this grid.  A cell (0.5 m) is "
-            "wider than a step (0.3 m) and the noise small (σ = 0.05 m), so the mean of a "
-            "step from a cell can lie well inside that same cell; the abstraction forgets "
-            "where in the cell the car is, so its adversary may keep the car in its cell "
-            "step after step, and nothing above 0 is proved.  V̂_0 and the simulated rate "
-            "above are estimates; a non-vacuous proved bound needs cells narrower than a "
-            "step: grid refinement, `nsverify adapt`, whose rounds stop when the proved "
-            "bound reaches p (docs/guarantees.md, \"What refinement buys\": on the robot, "
-            "halving 2 m cells raises the proved lower bound from 0 to above 0.85).  For "
+            f"{said}: at this grid the interval abstraction cannot prove much above 0.  A "
+            "cell (0.5 m) is wider than a step (0.3 m) and the noise small (σ = 0.05 m), "
+            "so the mean of a step from a cell can lie well inside that same cell; the "
+            "abstraction forgets where in the cell the car is, so its adversary may keep "
+            "the car in its cell step after step.  `nsverify bound` without "
+            "`--no-interval` computes it (most of a minute here).  V̂_0 and the simulated "
+            "rate above are estimates; a non-vacuous proved bound needs cells narrower "
+            "than a step: grid refinement, `nsverify adapt`, whose rounds stop when the "
+            "proved bound reaches p (docs/guarantees.md, \"What refinement buys\").  For "
             "the car that means cells below 0.3 m on both planar axes (at least 4 times "
             "as many cells, each with new networks to train), beyond the demo's budget.", ""]
 
