@@ -167,7 +167,8 @@ def row(r: SizeResult) -> list[str]:
                                    if any(r.peer.thin) else "")
     if r.peer.saved != r.peer.counts:
         sets += f" (stars read {r.peer.saved})"
-    threads = f"{pool_threads()} / {r.peer.threads.split(':')[-1]} (1 process)"
+    peer_threads = max(int(pool.rsplit(":", 1)[1]) for pool in r.peer.threads.split(", "))
+    threads = f"{pool_threads()} / {peer_threads} (1 process)"
     return [*head, timing.text(), f"{r.peer_rate:,.0f}", ratio(r.rate, r.peer_rate, 1), agree,
             sets, threads, *tail]
 
