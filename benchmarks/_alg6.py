@@ -13,8 +13,8 @@ repeated runs share them.  The paper's numbers (its Table II, one core of an i9 
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
+from typing import Any
 
 ROOT = Path(__file__).resolve().parents[1]
 NEAREST = 25
@@ -49,13 +49,23 @@ def imitation_network(n: int, cache: Path = CACHE) -> Path:
     return path
 
 
-def selection(n: int, cache: Path = CACHE):  # type: ignore[no-untyped-def]
-    """(task, Alg. 6 partitions, selection seconds) for integrator_n{n}."""
-    from nsverify.abstraction.datadriven import load_imitation, nearest_partitions
+def imitation(n: int, cache: Path = CACHE) -> tuple[Any, Any]:
+    """(task, imitation network) of integrator_n{n}."""
+    from nsverify.abstraction.datadriven import load_imitation
     from nsverify.spec import load_task
 
     task = load_task(spec(n))
-    net = load_imitation(imitation_network(n, cache), task)
-    start = time.perf_counter()
-    parts = nearest_partitions(net, task.state_grid, task.controller_grid, NEAREST)
-    return task, parts, time.perf_counter() - start
+    return task, load_imitation(imitation_network(n, cache), task)
+
+
+def select(task: Any, net: Any) -> dict[int, list[int]]:
+    """Alg. 6's choice: per cell, the I partitions nearest to the network's action."""
+    from nsverify.abstraction.datadriven import nearest_partitions
+
+    return nearest_partitions(net, task.state_grid, task.controller_grid, NEAREST)
+
+
+def selection(n: int, cache: Path = CACHE) -> tuple[Any, dict[int, list[int]]]:
+    """(task, Alg. 6 partitions) for integrator_n{n}."""
+    task, net = imitation(n, cache)
+    return task, select(task, net)
