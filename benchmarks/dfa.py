@@ -21,12 +21,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
-from harness import emit, load, median_time, ratio
+from harness import emit, median_time, ratio
 
 from nsverify.logic import compile_dfa, parse_cosafe
 from nsverify.logic.interop import to_spot
@@ -76,8 +75,6 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=5)
     args = parser.parse_args()
     repeats = max(3, args.repeats)
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    print(f"start: {load()}")
     table, ok = [], True
     for family, make, k in rows(args.quick):
         text, spot_text, letters, expected = make(k)
@@ -101,12 +98,12 @@ def main() -> int:
              "are not enumerated (k > 12)",
              "Spot counts include its complete automaton's sink; ours are the minimal "
              "complete DFA (its dead state included)",
-             f"our state counts equal the minimal counts: {'yes' if ok else 'NO'}",
-             f"end: {load()}"]
+             f"our state counts equal the minimal counts: {'yes' if ok else 'NO'}"]
     emit("dfa", "DFA compilation: nsverify vs Spot 2.13 (median ms; ratio = Spot / ours)",
          ["family", "size", "minimal", "full: ours states", "full: ours ms", "Spot states",
           "Spot ms", "Spot / ours (same alphabet)", "ws: ours states", "ws: ours ms",
-          "Spot / ours-ws"], table, notes, started)
+          "Spot / ours-ws"], table, notes, repeats=repeats,
+         threads="1: compile_dfa and Spot's translate are single-threaded")
     return 0 if ok else 1
 
 

@@ -2,7 +2,8 @@
 figures to ``docs/figures/`` and print (and write) its three numbers.
 
     python benchmarks/dubins_end_to_end.py            # the shipped trained networks
-    python benchmarks/dubins_end_to_end.py --train    # train them first (~4 min more)
+    python benchmarks/dubins_end_to_end.py --train    # train them first (minutes more)
+    python benchmarks/dubins_end_to_end.py --repeats 3  # demo runs timed (the default)
 
 Writes ``docs/figures/dubins_simulation.png`` (closed-loop runs), ``dubins_values.png``
 (V̂_0 per cell and heading slice) and ``benchmarks/results/dubins_end_to_end.md``; the
@@ -16,13 +17,12 @@ import json
 import shutil
 import sys
 import tempfile
-import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.harness import commit, emit, load  # noqa: E402
+from benchmarks.harness import Timing, emit, timed  # noqa: E402
 from nsverify.cli import main  # noqa: E402
 
 FIGURES = {"trajectories.png": "dubins_simulation.png", "values.png": "dubins_values.png"}
@@ -39,40 +39,61 @@ def _interval(path: Path) -> str:
             f"{ceil_text(max(r['sound_upper'] for r in rows), 4)}]")
 
 
-def run(out: Path, train: bool) -> int:
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    before = load()
-    start = time.perf_counter()
-    code = main(["demo", "--out", str(out), *(["--train"] if train else [])])
-    seconds = time.perf_counter() - start
-    if code != 0:
-        print(f"nsverify demo exited {code}; figures not copied", file=sys.stderr)
-        return code
+def run(out: Path, train: bool, repeats: int) -> int:
+    folders = [out.with_name(f"{out.name}-{i}") for i in range(repeats)]
+    argv = [["demo", "--out", str(f), *(["--train"] if train else [])] for f in folders]
+    runs, codes = iter(argv), []
+    timing, _ = timed(lambda: codes.append(main(next(runs))), repeats)
+    if any(codes):
+        print(f"nsverify demo exited {codes}; figures not copied", file=sys.stderr)
+        return max(codes)
+    last = folders[-1]
     target = ROOT / "docs" / "figures"
     target.mkdir(parents=True, exist_ok=True)
     for source, name in FIGURES.items():
-        shutil.copyfile(out / source, target / name)
+        shutil.copyfile(last / source, target / name)
+    rows, facts = _figures(last, train, timing)
+    emit("dubins_end_to_end", "Dubins end to end (nsverify demo)", ["quantity", "value"], rows,
+         [f"figures copied to {target} from the last run", f"the demo's folders: "
+          f"{', '.join(str(f) for f in folders)} (report.md)",
+          "threads: the demo's own (check-library, check-certificate and verify-plan "
+          "--workers 2); every run in a new folder"], facts=facts, repeats=repeats,
+         threads="the demo's own: --workers 2 for check-library, check-certificate and "
+                 "verify-plan; numpy/torch defaults (2 CPUs)")
+    return 0
+
+
+def _figures(out: Path, train: bool, timing: Timing) -> tuple[list[list[str]], dict[str, str]]:
+    """The rows of the results table and the facts README.md quotes."""
     sim = json.loads((out / "simulation.json").read_text())
     low, high = sim["clopper_pearson_95"]
     bound = sim["bound_theorem1"]
     formal = "vacuous" if bound is None or bound >= 1 else f"{sim['value_min'] - bound:.4f}"
+    rate = f"{sim['rate']:.4f} [{low:.4f}, {high:.4f}]"
+    robot_interval, robot_rate = _interval(out / "robot" / "bound.json"), \
+        _rate(out / "robot" / "simulation.json")
     rows = [["min V̂_0 over X0", f"{sim['value_min']:.4f}"],
             ["Theorem 1 lower bound", formal],
-            ["simulated rate (1000 runs)", f"{sim['rate']:.4f} [{low:.4f}, {high:.4f}]"],
-            ["proved interval over X0 (IMDP, the checker's)", _interval(out / "bound.json")],
+            [f"simulated rate ({sim['runs']} runs), 95% Clopper-Pearson", rate],
             ["library", "trained in this run" if train else "shipped, certified in this run"],
-            ["robot2d_fine: proved interval of the robust plan over X0",
-             _interval(out / "robot" / "bound.json")],
-            ["robot2d_fine: simulated rate (2000 runs), 95% Clopper-Pearson",
-             _rate(out / "robot" / "simulation.json")],
-            ["demo wall time (s)", f"{seconds:.0f}"]]
-    emit("dubins_end_to_end", "Dubins end to end (nsverify demo)", ["quantity", "value"], rows,
-         [f"figures copied to {target}", f"the demo's folder: {out} (report.md)",
-          f"command: python benchmarks/dubins_end_to_end.py{' --train' if train else ''}; "
-          f"commit {commit()}; threads: the demo's own (check-library and "
-          f"check-certificate --workers 2); load before: {before}, after: {load()}"],
-         started)
-    return 0
+            ["robot2d_fine: proved interval of the robust plan over X0", robot_interval],
+            ["robot2d_fine: simulated rate (2000 runs), 95% Clopper-Pearson", robot_rate],
+            ["demo wall time s (min / median)", timing.text(0)]]
+    table = "\n".join([
+        "| quantity | value | what it is |", "|---|---|---|",
+        f"| V̂_0 (smallest over the initial cells) | {sim['value_min']:.4f} | the abstract "
+        "model's value: computed, not a guarantee |",
+        "| formal lower bound V̂_0 - H·Z·Δ^NN (Theorem 1) | "
+        f"{'vacuous (the bound is >= 1)' if formal == 'vacuous' else formal} | proved under "
+        "the model's assumptions |",
+        f"| simulated satisfaction, {sim['runs']} runs | {sim['rate']:.4f}, 95% "
+        f"Clopper-Pearson [{low:.4f}, {high:.4f}] | estimated on the true kernel |"])
+    facts = {"demo_time": f"{timing.median:.0f} s (median of {timing.repeats} runs; min "
+                          f"{timing.min:.0f} s)",
+             "three_numbers": table, "value_min": f"{sim['value_min']:.4f}",
+             "simulated": f"{sim['rate']:.3f} [{low:.3f}, {high:.3f}]",
+             "robot_interval": robot_interval, "robot_simulated": robot_rate}
+    return rows, facts
 
 
 def _rate(path: Path) -> str:
@@ -83,8 +104,9 @@ def _rate(path: Path) -> str:
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--out", type=Path, help="a new folder for the demo's run")
+    parser.add_argument("--out", type=Path, help="a new folder for the demo's runs (OUT-0, ...)")
     parser.add_argument("--train", action="store_true", help="train the library first")
+    parser.add_argument("--repeats", type=int, default=3, help="demo runs (min / median)")
     args = parser.parse_args()
     folder = args.out or Path(tempfile.mkdtemp(prefix="nsverify-dubins-")) / "demo"
-    sys.exit(run(folder, args.train))
+    sys.exit(run(folder, args.train, args.repeats))

@@ -53,7 +53,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
-from harness import commit, emit, load, ratio  # noqa: E402
+from harness import emit, ratio  # noqa: E402
 
 TAU = 2.0 ** -30  # RUNTIME_TOLERANCE: the mean box is widened by τ Σ|B| = 10 τ
 CHUNK = 2048  # rows per block of the plain solver (about 26 MB per joint array)
@@ -411,8 +411,6 @@ def main() -> int:
     args = parser.parse_args()
     from nsverify.spec import load_task
 
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    before = load()
     agreement = validate_plain()
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -426,18 +424,14 @@ def main() -> int:
         theirs = _timed(args.repeats, "plain joint IMDP", h, lambda step: plain(task, step))
         checks = _timed(args.repeats, "trusted checker", 1,
                         lambda step: (checker(task, spec, library, mine[-1]), step(1))[0])
-    after = load()
     rows, notes, ok = _report(args, task, library, mine, theirs, checks, agreement)
-    notes += [f"command: python benchmarks/imdp.py --repeats {args.repeats} --cells "
-              f"{args.cells} --parts {args.parts}; commit {commit()}; started {started}",
-              f"threads: OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = MKL_NUM_THREADS = "
-              f"{THREADS} (numpy's element-wise work and sorts are single-threaded); load "
-              f"before: {before}; after: {after}"]
     emit("imdp", f"IMDP of the 2-D robot, {args.cells} x {args.cells} cells, {args.parts} x "
                  f"{args.parts} partitions of constant networks, H = {task.horizon}",
          ("what", "build s (min / median)", "solve s (min / median)", "total s (median)",
           "lower (min..max, free cells)", "upper (min..max, free cells)", "note"), rows,
-         notes, started)
+         notes, repeats=args.repeats,
+         threads=f"OMP_NUM_THREADS = OPENBLAS_NUM_THREADS = MKL_NUM_THREADS = {THREADS} "
+                 "(numpy's element-wise work and sorts are single-threaded)")
     return 0 if ok else 1
 
 

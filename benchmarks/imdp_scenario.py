@@ -39,7 +39,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 THREADS = os.environ.get("OMP_NUM_THREADS", "unset")
 
-from benchmarks.harness import commit, emit, load  # noqa: E402
+from benchmarks.harness import emit  # noqa: E402
 
 RUNS = 2000
 ONE_CELL = ("initial = [ { lower = [-10.0, -10.0], upper = [-5.0, -5.0] } ]",
@@ -75,21 +75,24 @@ def _short(arg: str) -> str:
     return "TMP" + arg[len(TMP[0]):] if TMP[0] and arg.startswith(TMP[0]) else arg
 
 
-def interval(doc: Any) -> str:
+def interval(doc: Any, short: bool = False) -> str:
     """min sound_lower .. max sound_upper over the initial cells of a bound document."""
     from nsverify.report.tables import ceil_text, floor_text
 
     rows = doc["initial"]
     low = min(r["sound_lower"] for r in rows)
     high = max(r["sound_upper"] for r in rows)
-    return f"[{floor_text(low, 6)}, {ceil_text(high, 6)}] over {len(rows)} initial cells"
+    text = f"[{floor_text(low, 6)}, {ceil_text(high, 6)}]"
+    return text if short else f"{text} over {len(rows)} initial cells"
 
 
-def simulated(path: Path) -> str:
+def simulated(path: Path, short: bool = False) -> str:
     from nsverify.report.tables import ceil_text, floor_text
 
     sim = json.loads(path.read_text())
     low, high = sim["clopper_pearson_99"]
+    if short:
+        return f"{sim['rate']:.4f}, 99% Clopper-Pearson [{low:.4f}, {high:.4f}]"
     inside = "inside" if sim["sound_lower"] <= sim["rate"] <= sim["sound_upper"] else \
         "OUTSIDE"
     return (f"rate {sim['rate']:.4f} ({sim['successes']}/{sim['runs']}), 99% Clopper-Pearson "
@@ -98,45 +101,46 @@ def simulated(path: Path) -> str:
             f"{sim['defect']}")
 
 
-def robot(folder: Path, rows: list[list[str]], results: list[str]) -> None:
+def robot(folder: Path, rows: list[list[str]], results: dict[str, str]) -> None:
     """specs/robot2d.toml: a constant library of every pair, certified and bounded."""
     spec, lib = str(ROOT / "specs" / "robot2d.toml"), str(folder / "lib5")
     cert, key = f"{lib}/certificate.json", str(folder / "key")
     _, doc, _ = run(["bound", spec, "--all-pairs", "--json"], rows, "robot2d")
-    results.append(f"robot2d, robust policy over every partition, no library: "
-                   f"{interval(doc)}")
+    results["robot2d_all_pairs"] = f"robot2d, robust policy over every partition, no " \
+        f"library: {interval(doc)}"
     run(["random-library", spec, "--constant", "-o", lib], rows, "robot2d")
     _, _, seconds = run(["check-library", lib, "--spec", spec, "--workers", "2"], rows,
                         "robot2d")
-    results.append(f"robot2d, check-library of the 10,000 constant networks (empty trust "
-                   f"cache, 2 workers): {seconds:.1f} s")
+    results["robot2d_check_library"] = f"{seconds:.1f} s"
     _, doc, _ = run(["bound", spec, "--library", lib, "--certificate", cert, "--json"], rows,
                     "robot2d")
-    results.append(f"robot2d, the point DP's policy over the 10,000 networks: {interval(doc)}")
+    results["robot2d_dp"] = f"robot2d, the point DP's policy over the 10,000 networks: " \
+        f"{interval(doc)}"
     run(["keygen", "-o", key], rows, "robot2d")
     plan = str(folder / "robust5.plan")
     run(["plan", spec, "--robust", "--library", lib, "--certificate", cert, "--key", key,
          "-o", plan], rows, "robot2d")
     _, doc, _ = run(["bound", spec, "--library", lib, "--certificate", cert, "--plan", plan,
                      "--public-key", f"{key}.pub", "--json"], rows, "robot2d")
-    results.append(f"robot2d, the robust plan over the 10,000 networks: {interval(doc)}; "
-                   f"Theorem 1 {doc['bound_theorem1']:.4g} (vacuous: {doc['vacuous']})")
+    results["robot2d_robust"] = f"robot2d, the robust plan over the 10,000 networks: " \
+        f"{interval(doc)}; Theorem 1 {doc['bound_theorem1']:.4g} (vacuous: {doc['vacuous']})"
     summary = folder / "sim5.json"
     run(["simulate", plan, "--library", lib, "--spec", spec, "--public-key", f"{key}.pub",
          "--certificate", cert, "--episodes", str(RUNS), "--summary", str(summary)], rows,
         "robot2d")
-    results.append(f"robot2d, the robust plan simulated from X0: {simulated(summary)}")
+    results["robot2d_simulated"] = f"robot2d, the robust plan simulated from X0: " \
+        f"{simulated(summary)}"
 
 
 def fine(folder: Path, spec: str, name: str, rows: list[list[str]],
-         results: list[str]) -> None:
+         results: dict[str, str]) -> None:
     """robot2d_fine (or its one-cell variant): the demo's flow."""
     pairs, lib = str(folder / f"{name}.pairs.json"), str(folder / f"lib_{name}")
     cert, key, plan = f"{lib}/certificate.json", str(folder / "key"), str(folder / f"{name}.plan")
     _, doc, _ = run(["bound", spec, "--all-pairs", "--pairs-out", pairs, "--json"], rows, name)
     used = doc["pairs_used"]
-    results.append(f"{name}, robust policy over every partition, no library: "
-                   f"{interval(doc)}; it runs {used} pairs")
+    results[f"{name}_all_pairs"] = interval(doc, short=True)
+    results[f"{name}_pairs"] = f"{used}"
     run(["random-library", spec, "--constant", "--pairs", pairs, "-o", lib], rows, name)
     run(["check-library", lib, "--spec", spec, "--workers", "2"], rows, name)
     run(["plan", spec, "--robust", "--library", lib, "--certificate", cert, "--key", key, "-o",
@@ -144,21 +148,21 @@ def fine(folder: Path, spec: str, name: str, rows: list[list[str]],
     _, doc, _ = run(["bound", spec, "--library", lib, "--certificate", cert, "--plan", plan,
                      "--public-key", f"{key}.pub", "--json"], rows, name)
     low = min(r["value"] for r in doc["initial"])
-    results.append(f"{name}, the robust plan over the {used} constant networks of those "
-                   f"pairs: {interval(doc)}; V̂_0 >= {low:.4f} "
-                   f"(estimated); Theorem 1 {doc['bound_theorem1']:.4g} (vacuous: "
-                   f"{doc['vacuous']})")
+    results[f"{name}_robust"] = interval(doc, short=True)
+    results[f"{name}_value"] = f"{low:.4f}"
+    results[f"{name}_theorem1"] = f"{doc['bound_theorem1']:.4g}"
     summary = folder / f"{name}.sim.json"
     run(["simulate", plan, "--library", lib, "--spec", spec, "--public-key", f"{key}.pub",
          "--certificate", cert, "--episodes", str(RUNS), "--summary", str(summary)], rows,
         name)
-    results.append(f"{name}, the robust plan simulated: {simulated(summary)}")
+    results[f"{name}_simulated"] = simulated(summary, short=True)
+    results[f"{name}_simulated_full"] = simulated(summary)
 
 
 COARSE = ("cells = [20, 20]", "cells = [10, 10]")
 
 
-def refined(folder: Path, rows: list[list[str]], results: list[str]) -> None:
+def refined(folder: Path, rows: list[list[str]], results: dict[str, str]) -> None:
     """What refinement buys: robot2d_fine on 2 m cells (10 x 10), with constant networks
     on every pair, then ``adapt`` to the target 0.85: each round's proved min
     sound_lower and max sound_upper (the checker's) and V̂_0, from adapt.json."""
@@ -172,17 +176,16 @@ def refined(folder: Path, rows: list[list[str]], results: list[str]) -> None:
     record = json.loads((out / "adapt.json").read_text())
     for r in record["rounds"]:
         cells = " x ".join(str(c) for c in r["state_cells"])
-        results.append(f"{name}, adapt round {r['round']} ({cells} cells, {r['networks']} "
-                       f"networks): proved [{r['proved_lower']:.6f}, {r['proved_upper']:.6f}]"
-                       f" over X0; min V̂_0 {r['min_value']:.4f} (estimated)")
-    results.append(f"{name}, adapt's outcome: {record['outcome']['stop']}")
+        results[f"{name}_round{r['round']}"] = \
+            f"{name}, adapt round {r['round']} ({cells} cells, {r['networks']} networks): " \
+            f"proved [{r['proved_lower']:.6f}, {r['proved_upper']:.6f}] over X0; min V̂_0 " \
+            f"{r['min_value']:.4f} (estimated)"
+    results[f"{name}_outcome"] = f"{name}, adapt's outcome: {record['outcome']['stop']}"
 
 
 def main() -> int:
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
-    before = load()
     rows: list[list[str]] = []
-    results: list[str] = []
+    results: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         TMP[0] = tmp
@@ -195,15 +198,15 @@ def main() -> int:
         one.write_text(spec.read_text().replace(*ONE_CELL))
         fine(folder, str(one), "robot2d_fine_one_cell", rows, results)
         refined(folder, rows, results)
-    notes = [*results,
-             f"commit {commit()}; started {started}; threads: OMP_NUM_THREADS = {THREADS}, "
-             f"the DP's threads min(4, CPUs), check-library --workers 2, everything else "
-             f"one thread; load before: {before}, after: {load()}",
-             "every proved interval is the trusted checker's (the smallest sound_lower and "
-             "the largest sound_upper over the initial cells); simulate runs from uniform "
-             "points of the initial cells on the true kernel"]
+    notes = [f"{key}: {text}" for key, text in results.items()]
+    notes.append("every proved interval is the trusted checker's (the smallest sound_lower "
+                 "and the largest sound_upper over the initial cells); simulate runs from "
+                 "uniform points of the initial cells on the true kernel; the times are of "
+                 "one run each (the figures are proofs and estimates, not timings)")
     emit("imdp_scenario", "The proved interval on the 2-D robot, end to end (CLI)",
-         ("scenario", "command", "exit", "seconds"), rows, notes, started)
+         ("scenario", "command", "exit", "seconds"), rows, notes, facts=results, repeats=1,
+         threads=f"OMP_NUM_THREADS = {THREADS}, the DP's threads min(4, CPUs), "
+                 "check-library --workers 2, everything else one thread")
     return 0 if all(r[2] == "0" for r in rows) else 1
 
 

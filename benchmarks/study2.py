@@ -280,7 +280,6 @@ def study_arguments(description: str) -> argparse.Namespace:
 def main() -> int:
     args = study_arguments(__doc__.splitlines()[0])
     episodes = 100 if args.quick else args.episodes
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     training = {name: load_task(SPECS / f"{name}.toml") for name in TRAINING}
     timings: dict[str, float] = {}
     rows, panels = [], []
@@ -381,8 +380,26 @@ def main() -> int:
           "networks transferred",
           "transfer s", "simulate s", "failed transfers", "satisfaction [95% CP]",
           "min V̂_0", "steps to goal / missing nets used (median per run)"],
-         rows, notes, started)
+         rows, notes, facts=_facts(rows[:-1]), repeats=1,
+         threads=f"plan / simulate --workers {args.workers}; torch and BLAS defaults")
     return 0
+
+
+def _facts(rows: list[list[str]]) -> dict[str, str]:
+    """The ranges README.md quotes, over the unseen workspaces (not the control c3)."""
+    unseen = [r for r in rows if r[0] != "dubins_c3"]
+    if not unseen:
+        return {}
+    moved = [int(r[4]) for r in unseen]
+    seconds = [float(r[5]) for r in unseen]
+    rates = [float(r[8].split("= ")[1].split()[0]) for r in unseen]
+    worst = unseen[rates.index(min(rates))]
+    return {"workspaces": ", ".join(r[0].replace("dubins_", "") for r in unseen),
+            "transferred": f"{min(moved)}-{max(moved)}",
+            "transfer_seconds": f"{min(seconds):.1f}-{max(seconds):.1f} s",
+            "satisfaction": f"{min(rates):.3f}-{max(rates):.3f}",
+            "worst": f"{worst[0].replace('dubins_', '')}: {worst[8].split('= ')[1]}",
+            "value_min": f"{min(float(r[9]) for r in unseen):.4f}"}
 
 
 if __name__ == "__main__":

@@ -26,7 +26,6 @@ from __future__ import annotations
 
 import sys
 import tempfile
-import time
 import tomllib
 from pathlib import Path
 from typing import Any
@@ -142,7 +141,6 @@ def _stats(task: Task, kept: dict[str, Any], box: Any) -> dict[str, Any]:
 def main() -> int:
     args = study_arguments(__doc__.splitlines()[0])
     episodes = 100 if args.quick else args.episodes
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     original = load_task(SPEC)
     timings: dict[str, float] = {}
     rows, panels, stats = [], [], []
@@ -253,8 +251,26 @@ def main() -> int:
          ["workspace", "pipeline", "plan s", "simulate s", "networks transferred",
           "satisfaction [95% CP]", "failed: no network", "min V̂_0", "path to goal m, mean (sd)",
           "steps to goal, mean (sd)", f"steps to within {NEAR:g} m of it, mean (sd)",
-          "through the freed area"], rows, notes, started)
+          "through the freed area"], rows, notes, facts=_facts(rows, stats), repeats=1,
+         threads=f"plan / simulate --workers {args.workers}; torch and BLAS defaults")
     return 0
+
+
+def _facts(rows: list[list[str]], stats: list[dict[str, Any]]) -> dict[str, str]:
+    """What README.md quotes: like for like (row 1) against after the change (row 2)."""
+    like, after = stats[1], stats[2]
+    return {"through": f"{int(after['through'].sum())} of {len(after['steps'])}",
+            "path": f"{like['lengths'].mean():.2f} m to {after['lengths'].mean():.2f} m",
+            "near": f"{like['near'].mean():.1f} to {after['near'].mean():.1f}",
+            "satisfaction": rows[2][5].split("= ")[1],
+            "like_for_like": rows[1][5].split("= ")[1],
+            "stranded": f"{rows[0][6]} of the {_failed(rows[0][5])} failed runs"}
+
+
+def _failed(rate_text: str) -> int:
+    """The failed runs of a ``k/n = r [lo, hi]`` rate."""
+    k, n = rate_text.split(" = ")[0].split("/")
+    return int(n) - int(k)
 
 
 if __name__ == "__main__":

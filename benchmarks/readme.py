@@ -1,0 +1,114 @@
+"""Regenerate README.md's measured figures from ``benchmarks/results/*.json``.
+
+    python -m benchmarks.readme            # rewrite README.md (atomically)
+    python -m benchmarks.readme --check    # exit 1, listing every figure that differs
+
+README.md carries no measured number by hand.  Each one sits between two markers::
+
+    <!-- results NAME.KEY -->142 s<!-- /results -->
+
+and is the fact ``KEY`` of ``benchmarks/results/NAME.json``, which a benchmark wrote with
+its provenance (``harness.emit``).  A fact with a line break (a table) is placed on its
+own lines between the markers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+README = ROOT / "README.md"
+MARK = re.compile(r"<!-- results (?P<name>[a-z0-9_]+)\.(?P<key>[a-z0-9_]+) -->"
+                  r"(?P<body>.*?)<!-- /results -->", re.S)
+PROVENANCE = ("commit", "date", "machine", "load_before", "load_after", "command",
+              "threads", "repetitions")
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One marked figure of README.md: where it is, what it says, what the file says."""
+
+    name: str
+    key: str
+    line: int
+    shown: str
+    measured: str | None
+    problem: str | None
+
+
+def record(name: str, results: Path = RESULTS) -> dict[str, object] | str:
+    """The results record ``NAME.json``, or why it cannot be used."""
+    path = results / f"{name}.json"
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        return f"{name}.json cannot be read ({exc}); run the benchmark"
+    prov = data.get("provenance", {}) if isinstance(data, dict) else {}
+    missing = [k for k in PROVENANCE if not str(prov.get(k, "")).strip()]
+    if missing:
+        return f"{name}.json: its provenance lacks {', '.join(missing)}"
+    return data  # type: ignore[no-any-return]
+
+
+def _body(fact: str) -> str:
+    return f"\n{fact}\n" if "\n" in fact else fact
+
+
+def figures(text: str, results: Path = RESULTS) -> list[Figure]:
+    """Every marked figure of ``text``, with the fact it should show."""
+    out, cache = [], {}
+    for match in MARK.finditer(text):
+        name, key = match["name"], match["key"]
+        data = cache.setdefault(name, record(name, results))
+        line = text.count("\n", 0, match.start()) + 1
+        if isinstance(data, str):
+            out.append(Figure(name, key, line, match["body"], None, data))
+            continue
+        fact = data.get("facts", {}).get(key)  # type: ignore[union-attr]
+        problem = None if isinstance(fact, str) else f"{name}.json has no fact {key!r}"
+        out.append(Figure(name, key, line, match["body"],
+                          _body(fact) if isinstance(fact, str) else None, problem))
+    return out
+
+
+def render(text: str, results: Path = RESULTS) -> str:
+    """``text`` with every marked figure replaced by its measured fact."""
+    def sub(match: re.Match[str]) -> str:
+        data = record(match["name"], results)
+        if isinstance(data, str):
+            raise LookupError(data)
+        fact = data.get("facts", {}).get(match["key"])  # type: ignore[union-attr]
+        if not isinstance(fact, str):
+            raise LookupError(f"{match['name']}.json has no fact {match['key']!r}")
+        return f"<!-- results {match['name']}.{match['key']} -->{_body(fact)}<!-- /results -->"
+
+    return MARK.sub(sub, text)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--check", action="store_true",
+                        help="change nothing; exit 1 when a figure differs from its file")
+    args = parser.parse_args()
+    text = README.read_text()
+    bad = [f for f in figures(text) if f.problem or f.shown != f.measured]
+    for f in bad:
+        why = f.problem or f"README shows {f.shown.strip()!r}, the file {f.measured!r}"
+        print(f"README.md:{f.line}: {f.name}.{f.key}: {why}")
+    if args.check or any(f.problem for f in bad):
+        return 1 if bad else 0
+    tmp = README.with_name(".README.md.tmp")
+    tmp.write_text(render(text))
+    tmp.replace(README)
+    print(f"README.md: {len(bad)} figure(s) updated from benchmarks/results/")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Re-run every benchmark and study README.md cites, then regenerate README.md's figures.
+
+    python benchmarks/run_all.py                 # everything (budget: 45 min on 2 cores)
+    python benchmarks/run_all.py --only dfa dp   # some parts
+    python benchmarks/run_all.py --list          # the parts, their peers, what is missing
+
+Each part runs in its own process, one after the other (never two timings at once), and
+writes its results file (``benchmarks/results/NAME.md`` and ``NAME.json``) with its
+provenance.  A part whose peer is not installed still runs and prints its own columns;
+the rows that need the peer say so, and the summary lists the missing peers.  At the end
+``python -m benchmarks.readme`` puts the new figures into README.md, and the run's own
+record (``run_all.md``/``.json``: each part's exit status and wall time) is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import os
+import subprocess
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from harness import ROOT, emit
+
+BUDGET_S = 45 * 60
+
+
+@dataclass(frozen=True)
+class Part:
+    """One benchmark script, its arguments, and the peers its comparison rows need."""
+
+    name: str
+    argv: tuple[str, ...]
+    peers: tuple[str, ...] = ()
+
+
+PARTS = (
+    Part("demo", ("dubins_end_to_end.py",)),
+    Part("imdp_scenario", ("imdp_scenario.py",)),
+    Part("imdp", ("imdp.py", "--cells", "30", "--parts", "15")),
+    Part("checker", ("checker.py",)),
+    Part("check_library", ("check_library.py",)),
+    Part("regions", ("regions.py",), ("nnenum",)),
+    Part("dfa", ("dfa.py",), ("spot",)),
+    Part("tables", ("tables.py",), ("stormpy",)),
+    Part("training", ("training.py",), ("stable_baselines3",)),
+    Part("distributed", ("distributed.py",), ("distributed",)),
+    Part("study2", ("study2.py",)),
+    Part("study3", ("study3.py",)),
+    Part("study4", ("study4.py",), ("stable_baselines3",)),
+)
+
+
+def missing_peers(part: Part) -> list[str]:
+    """The peers of ``part`` that this machine lacks."""
+    out = []
+    for peer in part.peers:
+        if peer == "nnenum":
+            python = os.environ.get("NNENUM_PYTHON", "/work/.peers/nnenum/bin/python")
+            if not Path(python).exists():
+                out.append("nnenum (set NNENUM_PYTHON)")
+        elif importlib.util.find_spec(peer) is None:
+            out.append(peer)
+    return out
+
+
+def run(part: Part) -> tuple[int, float]:
+    """Run one part in its own process; its exit status and wall time."""
+    script, *args = part.argv
+    start = time.perf_counter()
+    code = subprocess.run([sys.executable, str(ROOT / "benchmarks" / script), *args],
+                          cwd=ROOT, check=False).returncode
+    return code, time.perf_counter() - start
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", nargs="+", metavar="PART", help="run only these parts")
+    parser.add_argument("--list", action="store_true", help="list the parts and exit")
+    args = parser.parse_args()
+    names = {p.name for p in PARTS}
+    unknown = sorted(set(args.only or ()) - names)
+    if unknown:
+        print(f"error: unknown part(s) {', '.join(unknown)}; the parts: "
+              f"{', '.join(p.name for p in PARTS)}", file=sys.stderr)
+        return 2
+    parts = [p for p in PARTS if not args.only or p.name in args.only]
+    if args.list:
+        for p in parts:
+            lacking = missing_peers(p)
+            print(f"{p.name:14} python benchmarks/{' '.join(p.argv)}"
+                  + (f"   (missing peer: {', '.join(lacking)})" if lacking else ""))
+        return 0
+    return _run_parts(parts, whole=not args.only)
+
+
+def _run_parts(parts: list[Part], whole: bool) -> int:
+    from rich.progress import Progress
+
+    rows, status, total = [], 0, 0.0
+    with Progress() as progress:
+        bar = progress.add_task("benchmarks", total=len(parts))
+        for part in parts:
+            progress.update(bar, description=f"{part.name}")
+            lacking = missing_peers(part)
+            code, seconds = run(part)
+            total += seconds
+            status = status or (code != 0)
+            rows.append([part.name, f"python benchmarks/{' '.join(part.argv)}", str(code),
+                         f"{seconds:.0f}", ", ".join(lacking) or "-"])
+            progress.advance(bar)
+    readme = subprocess.run([sys.executable, "-m", "benchmarks.readme"], cwd=ROOT,
+                            check=False).returncode
+    note = (f"total {total / 60:.1f} min (budget {BUDGET_S // 60} min: "
+            f"{'met' if total <= BUDGET_S else 'MISSED'}); README.md regenerated: exit {readme}")
+    if whole:  # a partial run is not a record of the whole
+        emit("run_all", "All benchmarks, one after the other",
+             ["part", "command", "exit", "seconds", "missing peers"], rows, [note],
+             facts={"total": f"{total / 60:.0f} min"}, repeats=1)
+    else:
+        print(note)
+    return 1 if status or readme else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
