@@ -11,6 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from nsverify.cli import build_parser, main
 from nsverify.errors import SpecError
@@ -268,3 +270,59 @@ def test_import_a_torch_bundle(toy: dict[str, Path], tmp_path: Path,
 def test_spec_warnings_name_the_file() -> None:
     task = load_task(ROOT / "specs" / "dubins.toml")
     assert not task.warnings  # the shipped specs are aligned
+
+
+@settings(max_examples=200, deadline=None)
+@given(startup=st.floats(0, 1e4), per_unit=st.floats(1e-3, 100), total=st.integers(5, 10**6),
+       seen=st.integers(0, 10**6))
+def test_the_first_eta_is_the_steady_rate_not_the_start_up(startup: float, per_unit: float,
+                                                           total: int, seen: int) -> None:
+    """Work that starts after ``startup`` seconds and then finishes a unit every
+    ``per_unit`` seconds: once an ETA is shown it is the true remaining time (a rate over
+    the start-up, as before, was off by up to startup / per_unit)."""
+    from nsverify.report.progress import ETA_SECONDS, ETA_UNITS, eta_seconds
+
+    done = min(1 + seen, total)
+    now = startup + per_unit * done
+    eta = eta_seconds(total, done, (startup + per_unit, 1), now)
+    known = done - 1 >= ETA_UNITS and per_unit * (done - 1) >= ETA_SECONDS
+    assert (eta is not None) == known
+    if eta is not None:
+        assert eta == pytest.approx(per_unit * (total - done), rel=1e-9)
+
+
+def test_a_public_key_given_as_key_is_named(toy: dict[str, Path],
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    """`plan --key key.pub` says it got the public key, whatever the file's mode (it
+    used to refuse the 0644 file as a leaked private key, then fail on PEM framing)."""
+    import os
+
+    pub = toy["pub"]
+    for mode in (0o644, 0o600):
+        os.chmod(pub, mode)
+        code = main(["plan", str(toy["spec"]), "--library", str(toy["lib"]), "--certificate",
+                     str(toy["cert"]), "--key", str(pub), "-o", str(pub.parent / "x.plan")])
+        err = capsys.readouterr().err
+        assert code == 2, err
+        assert f"{pub} is a public key; --key takes the private key ({toy['key']}" in err
+        assert "leaked" not in err and "Framing" not in err
+    os.chmod(pub, 0o644)
+
+
+def test_spec_check_warns_when_the_initial_set_starts_in_an_obstacle(
+        tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    text = (ROOT / "specs" / "dubins.toml").read_text()
+    start = "initial = [ { lower = [0.5, 1.0, 0.0], upper = [1.0, 1.5, 6.283185307179586] } ]"
+    assert start in text
+    for box, expect in (("[1.0, 2.0, 0.0], upper = [2.0, 3.0", "all 32 initial cells meet"),
+                        ("[0.5, 2.0, 0.0], upper = [1.5, 2.5", "8 of the 16 initial cells"),
+                        ("[0.5, 1.0, 0.0], upper = [1.0, 1.5", None)):
+        spec = tmp_path / "s.toml"
+        spec.write_text(text.replace(start, f"initial = [ {{ lower = {box}, "
+                                            "6.283185307179586] } ]"))
+        assert main(["spec", "check", str(spec)]) == 0
+        err = capsys.readouterr().out
+        if expect is None:
+            assert "which the formula avoids" not in err
+        else:
+            assert expect in err and "[propositions].obs, which the formula avoids" in err

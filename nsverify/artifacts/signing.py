@@ -52,15 +52,34 @@ def _private_bytes(path: Path) -> bytes:
         mode = os.fstat(fd).st_mode
         if not stat.S_ISREG(mode):
             raise InputError(f"cannot load the private key {path}: it is not a regular file")
-        if mode & 0o077:
-            raise InputError(f"refusing the private key {path}: its mode {oct(mode & 0o777)} "
-                             "lets group or others access it, so it may have leaked",
-                             hint=f"if it is still secret, restrict it with: chmod 600 {path}")
         data = handle.read(KEY_LIMIT + 1)
+    if _is_public_key(data):
+        private = path.with_suffix("") if path.suffix == ".pub" else "KEY"
+        raise InputError(f"{path} is a public key; --key takes the private key ({private}, "
+                         "written beside it by nsverify keygen)",
+                         hint="pass the file without .pub; the public key is for "
+                              "verify-plan, bound and simulate (--public-key).")
+    if mode & 0o077:
+        raise InputError(f"refusing the private key {path}: its mode {oct(mode & 0o777)} "
+                         "lets group or others access it, so it may have leaked",
+                         hint=f"if it is still secret, restrict it with: chmod 600 {path}")
     if len(data) > KEY_LIMIT:
         raise InputError(f"cannot load the private key {path}: it has more than "
                          f"{KEY_LIMIT:,} bytes, so it is not a key written by nsverify keygen")
     return data
+
+
+def _is_public_key(data: bytes) -> bool:
+    """Whether ``data`` is a public key file as keygen writes it (a JSON object with
+    ``keytype`` and ``keyval``), not a PEM private key."""
+    head = data.lstrip()[:1]
+    if head != b"{":
+        return False
+    try:
+        doc = loads_json(data)
+    except ValueError:
+        return False
+    return isinstance(doc, dict) and "keyval" in doc and "keytype" in doc
 
 
 def load_signer(path: str | Path) -> Any:

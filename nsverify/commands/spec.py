@@ -52,10 +52,42 @@ def _print_warnings(console: Console, task: Task) -> None:
         warn(console, warning)
 
 
+def initial_warnings(task: Task) -> list[str]:
+    """Initial cells that start in a region the formula avoids (a negative-polarity
+    proposition: the cell meets one of its boxes), which make the task impossible from
+    there: the planner gives them V̂_0 = 0 and runs from points in the box fail at once.
+
+    >>> from nsverify.spec import load_task
+    >>> from nsverify.commands.demo import default_specs_dir
+    >>> initial_warnings(load_task(default_specs_dir() / "dubins.toml"))
+    []
+    """
+    polarity = dict(task.labelling.polarity)
+    avoided = [name for name, kind in polarity.items() if kind == "negative"]
+    out = []
+    for name in avoided:
+        hit = [int(q) for q in task.x0 if name in task.labelling.letter(int(q))]
+        if hit:
+            share = f"all {len(hit)}" if len(hit) == len(task.x0) else \
+                f"{len(hit)} of the {len(task.x0)}"
+            out.append(f"{task.path or '<spec>'}: {share} initial cells meet "
+                       f"[propositions].{name}, which the formula avoids: the task cannot be "
+                       f"satisfied from them (V̂_0 = 0; first such cell {hit[0]}, box "
+                       f"{_cell_box(task, hit[0])}); move [task].initial out of {name}")
+    return out
+
+
+def _cell_box(task: Task, q: int) -> str:
+    lo, hi = (np.ravel(v) for v in task.state_grid.cell_bounds(q))
+    return " x ".join(f"[{a:g}, {b:g}]" for a, b in zip(lo.tolist(), hi.tolist(), strict=True))
+
+
 def run_spec_check(path: str) -> int:
     console = make_console()
     task = load_task(path)
     _print_warnings(console, task)
+    for warning in initial_warnings(task):
+        warn(console, warning)
     console.print(spec_summary(task))
     return 0
 

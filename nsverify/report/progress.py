@@ -4,6 +4,17 @@ Off a terminal (output redirected to a file or a pipe) a bar would print nothing
 so :class:`Reporter` prints one plain line at most every :data:`PLAIN_EVERY` seconds and
 one at the end, each with the count, the elapsed time and the ETA.
 
+The ETA is the rate measured *since the first unit finished* (start-up -- worker
+processes, imports, the first chunk -- is not work done at the steady rate) and is shown
+only once that rate rests on at least :data:`ETA_UNITS` units and :data:`ETA_SECONDS`
+seconds; before that the line says "ETA pending".  So the first ETA is not the absurd
+figure a rate over the start-up would give.
+
+>>> eta_seconds(total=100, done=1, first=(0.0, 1), now=30.0) is None   # one unit: unknown
+True
+>>> eta_seconds(total=100, done=11, first=(10.0, 1), now=30.0)          # 2 s a unit since
+178.0
+
 >>> from rich.console import Console
 >>> import io
 >>> out = io.StringIO()
@@ -30,6 +41,20 @@ from rich.progress import (
 __all__ = ["PLAIN_EVERY", "Reporter"]
 
 PLAIN_EVERY = 10.0  # seconds between plain progress lines
+ETA_UNITS = 3  # units finished after the first before an ETA is shown
+ETA_SECONDS = 2.0  # ... and seconds since the first unit
+
+
+def eta_seconds(total: int, done: int, first: tuple[float, int] | None,
+                now: float) -> float | None:
+    """Seconds left at the rate since the first unit finished (``first``: its time and
+    count), or None while that rate is not yet known."""
+    if first is None:
+        return None
+    units, seconds = done - first[1], now - first[0]
+    if units < ETA_UNITS or seconds < ETA_SECONDS:
+        return None
+    return (total - done) * seconds / units
 
 
 class Reporter:
@@ -39,6 +64,7 @@ class Reporter:
         self.console, self.description = console, description
         self.total, self.done, self.start_done = total, done, done
         self.start = self.last = time.perf_counter()
+        self.first: tuple[float, int] | None = None  # when the first unit finished
         self.bar: Progress | None = None
         if console.is_terminal:
             self.bar = Progress(TextColumn("{task.description}", markup=False), BarColumn(),
@@ -59,6 +85,8 @@ class Reporter:
 
     def advance(self, count: int = 1) -> None:
         self.done += count
+        if self.first is None:
+            self.first = (time.perf_counter(), self.done)
         if self.bar is not None:
             self.bar.advance(self.job, count)
             return
@@ -69,7 +97,8 @@ class Reporter:
     def _line(self, now: float) -> None:
         self.last = now
         elapsed = now - self.start
-        rate = (self.done - self.start_done) / max(elapsed, 1e-9)
-        eta = (self.total - self.done) / rate if rate > 0 else float("inf")
+        eta = eta_seconds(self.total, self.done, self.first, now)
+        left = "ETA 0 s" if self.done >= self.total else \
+            "ETA pending" if eta is None else f"ETA {eta:.0f} s"
         self.console.print(f"{self.description}: {self.done}/{self.total}, {elapsed:.1f} s "
-                           f"elapsed, ETA {eta:.0f} s", markup=False, highlight=False)
+                           f"elapsed, {left}", markup=False, highlight=False)
