@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -161,3 +162,21 @@ def test_the_spec_key_is_checked() -> None:
     assert loads_task(RING).training.episode == "cell"
     with pytest.raises(SpecError, match=r'\[training\].episode must be "cell" or "rollout"'):
         loads_task(RING + '\n[training]\nepisode = "paper"\n')
+
+
+def test_rollout_libraries_do_not_depend_on_the_workers(tmp_path: Path) -> None:
+    """``nsverify train`` with rollouts: 70 networks (3 chunks) on 1 and on 2 workers give
+    the same library, byte for byte (a chunk's padding depends on its networks only)."""
+    from nsverify.cli import main
+
+    spec = tmp_path / "ring.toml"
+    spec.write_text(RING.replace("cells = [4]", "cells = [70]").replace(
+        'upper = [4.0]\ncells', 'upper = [70.0]\ncells')
+        + '\n[training]\nhidden = [2]\nepisodes = 4\nmax_iter = 2\nsteps = 3\n'
+          'episode = "rollout"\n')
+    for workers in ("1", "2"):
+        assert main(["train", str(spec), "-o", str(tmp_path / workers), "--workers",
+                     workers]) == 0
+    one, two = (sorted((p.name, p.read_bytes()) for p in (tmp_path / w).iterdir())
+                for w in ("1", "2"))
+    assert one == two and len(one) >= 4
