@@ -147,7 +147,8 @@ def _job_row(label: str, run: Run, setting: str, workers: int, paper: str) -> Ro
 
 def _setting(config: Any) -> str:
     if config.episode == "rollout":
-        return f"{config.episodes} rollouts of {config.steps} steps, {config.max_iter} rounds"
+        return (f"{config.episodes} rollouts of up to {config.steps} steps, {config.max_iter} "
+                "rounds")
     return f"{config.episodes} one-transition episodes, {config.max_iter} rounds"
 
 
@@ -386,7 +387,7 @@ def ppo_rows(task: Task, pairs: list[tuple[int, int]], count: int,
     else:
         rows += _sb3_rows(got["ours"], got["sb3"], len(pairs), count, work, repeats[0],
                           facts)
-    return [*rows, _paper_ppo_row(task, pairs, repeats[1])]
+    return [*rows, _paper_ppo_row(task, pairs, repeats[1], facts)]
 
 
 def _sb3_rows(ours: Side, sb3: Side, n_ours: int, n_sb3: int, work: str, repeats: int,
@@ -408,12 +409,17 @@ def _sb3_rows(ours: Side, sb3: Side, n_ours: int, n_sb3: int, work: str, repeats
              "medians, runs interleaved"]]
 
 
-def _paper_ppo_row(task: Task, pairs: list[tuple[int, int]], repeats: int) -> Row:
+def _paper_ppo_row(task: Task, pairs: list[tuple[int, int]], repeats: int,
+                   facts: dict[str, str]) -> Row:
     from dataclasses import replace
 
     config = replace(task.training, episodes=800, steps=HORIZON, episode="rollout")
     side = interleaved({"ours": _ours(task, pairs, 800, config)}, repeats)["ours"]
     per = side.steps / (len(pairs) * 800)
+    facts["paper_rollout_steps"] = (
+        f"{per:.1f} steps: the mean length of the paper setting's rollouts (capped at H = "
+        f"{HORIZON}, ending early when the car leaves X), over {len(pairs)} of the paper "
+        "job's networks trained by PPO alone")
     row = _ppo_row("PPO only, batched (ours), paper setting", side, len(pairs),
                    f"800 rollouts of <= {HORIZON} steps (mean {per:.1f})")
     row[-1] += "; no SB3 row: episode lengths depend on the policy"
