@@ -54,7 +54,6 @@ from rich.console import Console
 
 from nsverify.artifacts import read_limited, replace_folder, sha256_hex, write_atomic
 from nsverify.artifacts.strict import loads_toml
-from nsverify.commands.dfa import dfa_table
 from nsverify.commands.paths import check_outputs, file_input, folder_output
 from nsverify.errors import SpecError
 from nsverify.logic import compile_dfa
@@ -154,10 +153,24 @@ class _Log:
             with contextlib.redirect_stdout(printed):
                 code = main(list(argv))
             write_atomic(capture, printed.getvalue().encode())
-            console.print(printed.getvalue().strip(), markup=False, highlight=False)
+            console.print(_json_line(argv[0], printed.getvalue(), capture))
         line = " ".join(argv).replace(*self.shown) if self.shown[0] else " ".join(argv)
         self.rows.append((line, code, time.perf_counter() - start))
         return code
+
+
+def _json_line(command: str, text: str, path: Path) -> str:
+    """One line for a step's --json document (kept whole in ``path``)."""
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        return f"{command}: no JSON document (see the messages above)"
+    theorem = doc.get("bound_theorem1")
+    said = [f"Theorem 1 bound {theorem:.4g}" + (" (vacuous)" if doc.get("vacuous") else "")
+            if isinstance(theorem, float) else "Theorem 1 not computed",
+            f"proved interval {_interval_text(_proved_interval(doc))}"
+            if doc.get("imdp") else "proved interval not computed"]
+    return f"{command}: {'; '.join(said)} (the whole JSON document: {path.name})"
 
 
 class _StepFailed(Exception):
@@ -221,13 +234,14 @@ def _robot_steps(folder: Path, out: Path) -> list[tuple[list[str], str | None]]:
     ]
 
 
-def _dfas(folder: Path, console: Console) -> None:
-    """The example mission formulas, compiled (a quick look at the logic front end)."""
+def _dfa_lines(folder: Path) -> list[str]:
+    """The example mission formulas, compiled (a quick look at the logic front end), for
+    the report."""
+    lines = ["## Example formulas and their minimal DFAs", "",
+             "| formula | DFA states |", "|---|---|"]
     for name, text, alphabet in load_formulas(folder / "formulas.toml"):
-        dfa = compile_dfa(text, alphabet)
-        if dfa.n_states <= 6:
-            console.print(dfa_table(dfa))
-        console.print(f"{name}: {text} -> {dfa.n_states} states")
+        lines.append(f"| {name}: `{text}` | {compile_dfa(text, alphabet).n_states} |")
+    return [*lines, ""]
 
 
 def copy_pretrained(source: Path, lib: Path) -> None:
@@ -251,7 +265,6 @@ def run_demo(specs: str | None, out: str = "nsverify-demo", quick: bool = False,
     console = make_console()
     scenario = QUICK if quick else FULL
     load_formulas(folder / "formulas.toml")  # a broken specs folder fails here, first
-    _dfas(folder, console)
     start = time.perf_counter()
     try:
         with replace_folder(target) as stage:
@@ -301,7 +314,7 @@ def _numbers(folder: Path, out: Path, scenario: Scenario) -> dict[str, Any]:
     return {"task": load_task(folder / scenario.spec), "value_min": sim["value_min"],
             "mean_value": sim["value_mean_over_runs"], "bound": sim["bound_theorem1"],
             "rate": sim["rate"], "interval": tuple(sim["clopper_pearson_95"]),
-            "training": _training(out / "library")}
+            "training": _training(out / "library"), "failures": sim.get("failures", {})}
 
 
 def _training(lib: Path) -> dict[str, Any]:
@@ -362,10 +375,12 @@ def _report(folder: Path, out: Path, scenario: Scenario, log: _Log, seconds: flo
              f"| simulated satisfaction, {scenario.runs} runs | {figures['rate']:.4f}, 95% "
              f"Clopper-Pearson [{low:.4f}, {high:.4f}] | estimated on the true kernel |",
              *_dubins_proved_row(out / "bound.json"), ""]
+    lines += _failure_lines(figures["failures"], scenario.runs)
     lines += _origin(out, scenario, shipped)
     lines += _training_lines(figures["training"])
     if scenario.robot:
         lines += _robot_lines(folder, out) + _dubins_lines(out / "bound.json")
+    lines += _dfa_lines(folder)
     lines += ["## Commands", "", "| command | exit | seconds |", "|---|---|---|"]
     lines += [f"| `nsverify {cmd}` | {code} | {secs:.1f} |" for cmd, code, secs in log.rows]
     lines += ["", "## Artifacts", "", "| file | sha256 |", "|---|---|"]
@@ -373,6 +388,20 @@ def _report(folder: Path, out: Path, scenario: Scenario, log: _Log, seconds: flo
     lines += ["", "![closed-loop runs](trajectories.png)", "",
               "![V̂_0 per cell](values.png)", ""]
     return "\n".join(lines)
+
+
+def _failure_lines(failures: dict[str, int], runs: int) -> list[str]:
+    """The failed runs by cause (nsverify.planning.simulate.failure_causes)."""
+    failed = sum(failures.values())
+    if not failed:
+        return []
+    rows = [f"| {cause} | {count} |" for cause, count in failures.items()]
+    return ["## Why runs failed", "", f"{failed} of the {runs} runs failed; by cause (the "
+            "first that holds, replayed from each run's trajectory):", "",
+            "| cause | runs |", "|---|---|", *rows, "",
+            "A run that reaches a cell without a network stops there: the plan over the "
+            "library's verified pairs gave that cell V̂ = 0.  `plan --all-pairs` with "
+            "`simulate --transfer` trains such networks at runtime (Alg. 5).", ""]
 
 
 def _read_json(path: Path) -> Any:

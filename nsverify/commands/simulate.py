@@ -42,7 +42,7 @@ from nsverify.errors import CertificateError, PlanError, UsageError
 from nsverify.nn import Library, load_library
 from nsverify.planning.plan import Plan, read_envelope, verify_plan
 from nsverify.planning.runtime import ComposedPlanner, ControlRefused
-from nsverify.planning.simulate import Simulation, clopper_pearson, simulate
+from nsverify.planning.simulate import Simulation, clopper_pearson, failure_causes, simulate
 from nsverify.report.console import make_console, styled, warn
 from nsverify.report.progress import Reporter
 from nsverify.report.tables import REMINDER, ceil_text, floor_text, quantity_table, warn_below_p
@@ -157,7 +157,7 @@ class Rejected(Exception):
 
 
 def _summary_json(task: Task, plan: Plan, sim: Simulation, seed: int,
-                  compared: Comparison | None) -> bytes:
+                  compared: Comparison | None, causes: dict[str, int]) -> bytes:
     from nsverify.artifacts import canonical_json
 
     wins = int(sim.success.sum())
@@ -173,7 +173,7 @@ def _summary_json(task: Task, plan: Plan, sim: Simulation, seed: int,
         "sound_upper": None if compared is None else compared.upper,
         "clopper_pearson_99": None if compared is None else [compared.low99,
                                                              compared.high99],
-        "defect": None if compared is None else compared.defect})
+        "defect": None if compared is None else compared.defect, "failures": causes})
 
 
 def run_simulate(plan_path: str, library: str, spec: str, public_key: str, episodes: int,
@@ -222,6 +222,9 @@ def run_simulate(plan_path: str, library: str, spec: str, public_key: str, episo
         return 1
     compared = _compare(proved, sim)
     table, mean_value, high = _summary(task, verified.plan, sim, seed, compared)
+    causes = failure_causes(task, runtime, sim)
+    for cause, count in causes.items():
+        table.add_row(f"failed runs: {cause}", str(count))
     console.print(table)
     _print_comparison(console, proved, compared)
     warn_below_p(console, verified.plan.start_values(task.x0).tolist(), task.probability)
@@ -238,7 +241,7 @@ def run_simulate(plan_path: str, library: str, spec: str, public_key: str, episo
             return 1
     _plots(task, verified.plan, sim, plot, value_plot, console)
     if summary:
-        write_atomic(summary, _summary_json(task, verified.plan, sim, seed, compared))
+        write_atomic(summary, _summary_json(task, verified.plan, sim, seed, compared, causes))
     return 1 if compared is not None and compared.defect else 0
 
 

@@ -21,8 +21,8 @@ from nsverify.planning.plan import Plan
 from nsverify.planning.runtime import ComposedPlanner
 from nsverify.spec import Task
 
-__all__ = ["Controller", "Simulation", "clopper_pearson", "closed_loop", "simulate",
-           "simulate_abstract", "true_letters"]
+__all__ = ["CAUSES", "Controller", "Simulation", "clopper_pearson", "closed_loop",
+           "failure_causes", "simulate", "simulate_abstract", "true_letters"]
 
 
 @dataclass(frozen=True, eq=False)
@@ -154,3 +154,61 @@ def simulate_abstract(mdp: FiniteMDP, plan: Plan, q0: int, episodes: int, seed: 
             q = int(matrix.indices[start + hit])
             s = int(plan.delta[s, plan.labels[q]])
     return wins
+
+
+#: Why a run failed, in the order the causes are tried (the first that holds is its cause).
+CAUSES = ("met a region the formula avoids", "left X", "reached a cell without a network",
+          "ran out of the horizon")
+
+
+def failure_causes(task: Task, runtime: ComposedPlanner, sim: Simulation) -> dict[str, int]:
+    """The failed runs of ``sim`` by cause (:data:`CAUSES`), replayed from their
+    trajectories: a run *met a region the formula avoids* when a point it visited lies
+    in a region of a proposition the formula uses only negated (true labels: an
+    obstacle); else it *left X* when it stopped early with neither of the runtime's stops
+    holding where it stopped; else it *reached a cell without a network* (the plan over
+    the verified pairs has none there); else it *ran out of the horizon* (it was still
+    running at step H or past a deadline of the formula, or the plan's own sound labels
+    ruled it out: its DFA cannot accept).
+
+    >>> CAUSES[:2]
+    ('met a region the formula avoids', 'left X')
+    """
+    failed = np.flatnonzero(~sim.success)
+    counts = dict.fromkeys(CAUSES, 0)
+    if not len(failed):
+        return counts
+    traj = sim.trajectories[failed]
+    steps = np.isfinite(traj[:, :, 0]).sum(axis=1) - 1  # the last step each run reached
+    violated = _met_avoided(task, traj)
+    s, last = runtime.start(traj[:, 0]), traj[:, 0].copy()
+    for k in range(1, traj.shape[1]):
+        moving = steps >= k
+        s[moving] = runtime.advance(s[moving], traj[moving, k])
+        last[moving] = traj[moving, k]
+    horizon = traj.shape[1] - 1
+    early = steps < horizon
+    stranded = np.zeros(len(failed), dtype=bool)
+    for k in np.unique(steps[early]).tolist():
+        at = np.flatnonzero(early & (steps == k))
+        stranded[at] = runtime.stranded(last[at], s[at], k)
+    stopped = early & (runtime.dead(s) | stranded)
+    cause = np.select([violated, early & ~stopped, stranded], [0, 1, 2], default=3)
+    for i, n in zip(*np.unique(cause, return_counts=True), strict=True):
+        counts[CAUSES[int(i)]] = int(n)
+    return counts
+
+
+def _met_avoided(task: Task, traj: np.ndarray) -> np.ndarray:
+    """Runs with a visited point in a region of a proposition the formula avoids (one
+    that occurs only negated), by the true labels (closed boxes)."""
+    avoided = [name for name, kind in task.labelling.polarity if kind == "negative"]
+    regions, met = task.regions(), np.zeros(len(traj), dtype=bool)
+    points = traj.reshape(-1, traj.shape[2])
+    here = np.isfinite(points[:, 0])
+    for name in avoided:
+        inside = np.zeros(len(points), dtype=bool)
+        for box in regions[name]:
+            inside[here] |= box.contains_points(points[here])
+        met |= inside.reshape(traj.shape[:2]).any(axis=1)
+    return met

@@ -109,6 +109,23 @@ def _runs(ax: Any, task: Task, trajectories: np.ndarray, success: np.ndarray,
         ax.plot(pts[:1, 0], ys[:1], "o", color="black", ms=3, zorder=3)
         last = np.flatnonzero(~np.isnan(pts[:, 0]))[-1]
         ax.plot(pts[last, 0], ys[last], "*" if ok else "x", color=colour, ms=6, zorder=3)
+        first = _first_goal(task, traj)
+        if ok and first is not None and task.n > 1:
+            ax.plot(first[0], first[1], "D", color="tab:blue", ms=4, zorder=4)
+
+
+def _first_goal(task: Task, traj: np.ndarray) -> np.ndarray | None:
+    """The first visited point inside a region of a proposition the formula uses
+    positively (a goal), or None."""
+    goals = [n for n, kind in task.labelling.polarity if kind != "negative"]
+    points = traj[~np.isnan(traj[:, 0])]
+    regions = task.regions()
+    inside = np.zeros(len(points), dtype=bool)
+    for name in goals:
+        for box in regions[name]:
+            inside |= box.contains_points(points)
+    hits = np.flatnonzero(inside)
+    return points[hits[0]] if len(hits) else None
 
 
 def _run_legend(ax: Any) -> None:
@@ -118,8 +135,12 @@ def _run_legend(ax: Any) -> None:
     handles += [Line2D([], [], color="tab:green", lw=1, label="run satisfies the task"),
                 Line2D([], [], color="tab:red", lw=1, label="run fails"),
                 Line2D([], [], marker="o", color="black", lw=0, ms=4, label="start"),
-                Line2D([], [], marker="*", color="tab:green", lw=0, ms=7, label="end (satisfied)"),
-                Line2D([], [], marker="x", color="tab:red", lw=0, ms=6, label="end (failed)")]
+                Line2D([], [], marker="D", color="tab:blue", lw=0, ms=4,
+                       label="first visit of a goal region"),
+                Line2D([], [], marker="*", color="tab:green", lw=0, ms=7,
+                       label="end (satisfied): the task's\nautomaton accepted at this step"),
+                Line2D([], [], marker="x", color="tab:red", lw=0, ms=6,
+                       label="end (failed): the run stopped\nor its horizon ended")]
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=7,
               frameon=False)
 
