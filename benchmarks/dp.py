@@ -80,10 +80,11 @@ CASES = TABLE1 + [("integrator", n, 100) for n in (2, 4, 6, 8, 10)]
 TRIVIAL_VALUES = 100
 TRIVIAL_STORM_S = 0.05
 # Storm's peak per stored entry of its product (model + transposed matrix + the
-# maybe-state submatrix of bounded reachability), as measured on the rows it runs; a
-# model whose estimate exceeds MEMORY_SHARE of the available memory is not built.
+# maybe-state submatrix of bounded reachability): 37-62 B measured on the rows above 10M
+# entries; a model whose estimate exceeds MEMORY_SHARE of the memory available when its
+# case starts is not built (the 43-state task: n = 6 needs ~14 GiB, n = 8 ~40 GiB).
 STORM_BYTES_PER_ENTRY = 64
-MEMORY_SHARE = 0.7
+MEMORY_SHARE = 0.8
 QUICK_STORM_ENTRIES = 50_000_000  # --quick: larger Storm models are left to the full run
 COMPARED_THREADS = ("compared runs: 1 thread each -- limit_threads(1) in every case process "
                     "(BLAS/OpenMP via threadpoolctl and the thread variables), "
