@@ -29,7 +29,7 @@ from nsverify import __version__
 from nsverify.artifacts import canonical_json, write_atomic
 from nsverify.artifacts.strict import MAX_DEPTH
 from nsverify.nn.network import ReluNetwork
-from nsverify.verify.exact import Matrix, exact_K
+from nsverify.verify.exact import ExactK, IntegerNetwork, Matrix, exact_K
 from nsverify.verify.projection import MARGINS, LPStatus, project
 from nsverify.verify.proof import build_proof
 from nsverify.verify.regions import Region, enumerate_regions
@@ -54,13 +54,35 @@ def _exact(a: np.ndarray) -> Matrix:
     return [[Fraction(float(v)) for v in row] for row in np.atleast_2d(a)]
 
 
-def _violation(k: Matrix, lo: Matrix, hi: Matrix) -> Fraction:
-    """How far K lies outside [lo, hi] (0 if inside), in the max norm."""
-    worst = Fraction(0)
-    for kr, lr, hr in zip(k, lo, hi, strict=True):
-        for v, a, b in zip(kr, lr, hr, strict=True):
-            worst = max(worst, a - v, v - b)
-    return worst
+class _Box:
+    """The closed box P exactly: ``lo``/``hi`` as Fractions, and as integer pairs for
+    fast comparisons."""
+
+    def __init__(self, lower: np.ndarray, upper: np.ndarray) -> None:
+        self.lo, self.hi = _exact(lower), _exact(upper)
+        self._lo = [[(v.numerator, v.denominator) for v in row] for row in self.lo]
+        self._hi = [[(v.numerator, v.denominator) for v in row] for row in self.hi]
+
+    def holds(self, k: ExactK) -> bool:
+        """Whether every entry of K lies in the box (exact: integer cross-multiplication)."""
+        s = k.scale
+        return all(lp << s <= z * lq and z * hq <= hp << s
+                   for row, lrow, hrow in zip(k.rows, self._lo, self._hi, strict=True)
+                   for z, (lp, lq), (hp, hq) in zip(row, lrow, hrow, strict=True))
+
+    def entry_holds(self, k: ExactK, r: int, d: int) -> bool:
+        z, (lp, lq), (hp, hq) = k.rows[r][d], self._lo[r][d], self._hi[r][d]
+        return lp << k.scale <= z * lq and z * hq <= hp << k.scale
+
+    def violation(self, k: ExactK) -> Fraction:
+        """How far K lies outside the box (0 if inside), in the max norm."""
+        if self.holds(k):
+            return Fraction(0)
+        worst = Fraction(0)
+        for kr, lr, hr in zip(k.fractions(), self.lo, self.hi, strict=True):
+            for v, a, b in zip(kr, lr, hr, strict=True):
+                worst = max(worst, a - v, v - b)
+        return worst
 
 
 def _clearly_outside(ks: Sequence[np.ndarray], lo: np.ndarray, hi: np.ndarray) -> bool:
@@ -70,21 +92,24 @@ def _clearly_outside(ks: Sequence[np.ndarray], lo: np.ndarray, hi: np.ndarray) -
     return any(float(np.max(np.maximum(lo - k, k - hi))) > scale for k in ks)
 
 
-def _lipschitz_bound(ks: Sequence[Matrix], n: int) -> Fraction:
+def _lipschitz_bound(ks: Sequence[ExactK], n: int) -> Fraction:
     """A rational L with L >= ||K'||_2 for every region (checked exactly for m = 1)."""
     best = Fraction(0)
     for k in ks:
-        prime = np.array([[float(v) for v in row[:n]] for row in k])
-        frob2 = sum((v * v for row in k for v in row[:n]), Fraction(0))
+        prime = np.array([row[:n] for row in k.floats()])
+        sumsq = sum(v * v for row in k.rows for v in row[:n])  # ||K'||_F^2 = sumsq / 4^scale
         spectral = float(np.linalg.norm(prime, 2)) if prime.size else 0.0
-        guess = Fraction(math.nextafter(spectral * (1 + 1e-9), math.inf)) if spectral else \
-            Fraction(0)
-        if frob2 and not guess:
-            guess = Fraction(math.nextafter(0.0, 1.0))
-        if len(k) == 1:
-            while guess * guess < frob2:
-                guess *= Fraction(1 + 2**-40)
-        best = max(best, guess)
+        guess = math.nextafter(spectral * (1 + 1e-9), math.inf) if spectral else 0.0
+        if sumsq and not guess:
+            guess = math.nextafter(0.0, 1.0)
+        exact = Fraction(guess)
+        if len(k.rows) == 1:
+            p, q = guess.as_integer_ratio()
+            if (p * p) << (2 * k.scale) < sumsq * q * q:  # guess^2 < ||K'||_F^2
+                frob2 = Fraction(sumsq, 1 << (2 * k.scale))
+                while exact * exact < frob2:
+                    exact *= Fraction(1 + 2**-40)
+        best = max(best, exact)
     return best
 
 
@@ -99,17 +124,17 @@ class EntryResult:
 
 
 def _region_records(net: ReluNetwork, regions: Sequence[Region],
-                    ks: list[Matrix] | None = None) -> tuple[list[dict[str, Any]], list[Matrix]]:
+                    ks: list[ExactK] | None = None) -> tuple[list[dict[str, Any]], list[ExactK]]:
     """Certificate records of the regions; ``ks`` are their exact K when already known."""
     if ks is None:
-        ks = [exact_K(net, r.pattern) for r in regions]
+        exact = IntegerNetwork(net)
+        ks = [exact.output(r.pattern) for r in regions]
     records = [{"pattern": r.pattern, "witness": [rational(float(v)) for v in r.witness],
-                "K": [[rational(v) for v in row] for row in k]} for r, k in zip(regions, ks,
-                                                                                 strict=True)]
+                "K": k.texts()} for r, k in zip(regions, ks, strict=True)]
     return records, ks
 
 
-def _entry(q: int, p: int, status: str, records: list[dict[str, Any]], ks: Sequence[Matrix],
+def _entry(q: int, p: int, status: str, records: list[dict[str, Any]], ks: Sequence[ExactK],
            n: int, objective: float | None, reason: str | None) -> dict[str, Any]:
     return {"q": q, "P": p, "status": status, "regions": records,
             "lipschitz": rational(_lipschitz_bound(ks, n)) if ks else "0/1",
@@ -155,46 +180,46 @@ def _proof_checks(net: ReluNetwork, proof: dict[str, Any], q_lower: np.ndarray,
 def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lower: np.ndarray,
              q_upper: np.ndarray, p_lower: np.ndarray, p_upper: np.ndarray,
              do_project: bool, projection: str = "lp") -> EntryResult:
-    lo, hi = _exact(p_lower), _exact(p_upper)
+    box = _Box(p_lower, p_upper)
     if do_project and _clearly_outside([r.K for r in regions], p_lower, p_upper):
         gaps = [float(np.max(np.maximum(p_lower - r.K, r.K - p_upper))) for r in regions]
         why = (f"{sum(g > 0 for g in gaps)} region(s) outside P by up to {max(gaps):.3e} "
                "(max norm, float)")
-        return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why, projection)
+        return _projected(net, q, p, regions, box, p_lower, p_upper, why, projection)
     records, ks = _region_records(net, regions)
-    worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
+    worst = max((box.violation(k) for k in ks), default=Fraction(0))
     if worst == 0:
         return EntryResult(_entry(q, p, "certified", records, ks, net.inputs, None, None),
                            regions=len(regions))
-    outside = [r.pattern for r, k in zip(regions, ks, strict=True) if _violation(k, lo, hi) > 0]
+    outside = [r.pattern for r, k in zip(regions, ks, strict=True) if not box.holds(k)]
     why = f"{len(outside)} region(s) outside P by up to {float(worst):.3e} (max norm)"
     if not do_project:
         return EntryResult(_entry(q, p, "violates", records, ks, net.inputs, None, why),
                            regions=len(regions))
-    return _projected(net, q, p, regions, lo, hi, p_lower, p_upper, why, projection)
+    return _projected(net, q, p, regions, box, p_lower, p_upper, why, projection)
 
 
-def _violated_weights(regions: Sequence[Region], ks: Sequence[Matrix], lo: Matrix,
-                      hi: Matrix) -> set[tuple[int, int]]:
+def _violated_weights(regions: Sequence[Region], ks: Sequence[ExactK],
+                      box: _Box) -> set[tuple[int, int]]:
     """Output weights (r, j) feeding a K' entry that misses P."""
     n = regions[0].hidden_A.shape[1] if regions else 0
     found = set()
     for region, k in zip(regions, ks, strict=True):
-        for r, row in enumerate(k):
+        for r in range(len(k.rows)):
             for d in range(n):
-                if not lo[r][d] <= row[d] <= hi[r][d]:
+                if not box.entry_holds(k, r, d):
                     found |= {(r, int(j)) for j in np.flatnonzero(region.hidden_A[:, d])}
     return found
 
 
-def _pinned_plan(weight: np.ndarray, regions: Sequence[Region], ks: Sequence[Matrix],
-                 lo: Matrix, hi: Matrix) -> list[tuple[float, set[tuple[int, int]]]]:
+def _pinned_plan(weight: np.ndarray, regions: Sequence[Region], ks: Sequence[ExactK],
+                 box: _Box) -> list[tuple[float, set[tuple[int, int]]]]:
     """After a closed-box solution misses P by rounding: the weights it set to 0 are
     likely forced to 0 (a K' entry on a face at 0); pin them exactly and shrink the
     box again for the rest, then try pinning the weights behind the missed entries."""
     zeros = {(int(r), int(j)) for r, j in zip(*np.nonzero(weight == 0.0), strict=True)}
     plan = [(m, zeros) for m in MARGINS[:-1]] if zeros else []
-    more = zeros | _violated_weights(regions, ks, lo, hi)
+    more = zeros | _violated_weights(regions, ks, box)
     if more != zeros:
         plan += [(m, more) for m in MARGINS]
     return plan
@@ -211,9 +236,9 @@ def projector(name: str) -> Any:
     return project
 
 
-def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matrix,
+def _attempts(net: ReluNetwork, regions: Sequence[Region], box: _Box,
               p_lower: np.ndarray, p_upper: np.ndarray,
-              projection: str = "lp") -> tuple[Any, list[Matrix], str | None]:
+              projection: str = "lp") -> tuple[Any, list[ExactK], str | None]:
     """Margins in turn, then the closed box with more and more weights pinned to 0.
 
     Returns the projection (None if none passes), the exact K of a passing one, and the
@@ -238,22 +263,23 @@ def _attempts(net: ReluNetwork, regions: Sequence[Region], lo: Matrix, hi: Matri
         if _clearly_outside(floats, p_lower, p_upper):
             last = f"the projected layer (margin {margin}) misses P in floating point"
             continue
-        ks = [exact_K(fixed, r.pattern) for r in regions]
-        worst = max((_violation(k, lo, hi) for k in ks), default=Fraction(0))
+        exact = IntegerNetwork(fixed)
+        ks = [exact.output(r.pattern) for r in regions]
+        worst = max((box.violation(k) for k in ks), default=Fraction(0))
         if worst == 0:
             return proj, ks, None
         last = (f"the projected layer (margin {margin}, {len(zero)} weights pinned to 0) "
                 f"still misses P by {float(worst):.3e} in exact arithmetic")
         if margin == 0 and not zero:
-            plan = _pinned_plan(proj.weight, regions, ks, lo, hi) + plan
+            plan = _pinned_plan(proj.weight, regions, ks, box) + plan
     return None, [], last
 
 
-def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], lo: Matrix,
-               hi: Matrix, p_lower: np.ndarray, p_upper: np.ndarray, why: str,
+def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], box: _Box,
+               p_lower: np.ndarray, p_upper: np.ndarray, why: str,
                projection: str = "lp") -> EntryResult:
     n = net.inputs
-    proj, fixed_ks, failure = _attempts(net, regions, lo, hi, p_lower, p_upper, projection)
+    proj, fixed_ks, failure = _attempts(net, regions, box, p_lower, p_upper, projection)
     if proj is not None and proj.status is LPStatus.INFEASIBLE:
         records, ks = _region_records(net, regions)
         return EntryResult(_entry(q, p, "infeasible", records, ks, n, None,

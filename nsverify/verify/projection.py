@@ -15,10 +15,12 @@ margin absorbs the solver's feasibility tolerance; the closed box, margin 0, com
 and snaps numerically-zero weights to exact zeros) until the exact check passes.  This
 module only proposes; it never certifies.
 
-Solver: HiGHS through ``scipy.optimize.linprog`` -- measured at about 1-3 ms for the
-Study-2 networks, far below cvxpy's per-problem canonicalisation cost (benchmarks/regions.py
-prints both).  Outcomes map onto the closed enum :class:`LPStatus`; only ``OPTIMAL``
-is ever used.
+Solver: HiGHS as ``scipy.optimize.linprog(method="highs")`` runs it, called directly
+(:mod:`nsverify.verify.highs`: the same model, options and result, without linprog's
+~2 ms of Python around a ~0.4 ms solve of a Study-2 network's LP), far below cvxpy's
+per-problem canonicalisation cost (benchmarks/regions.py prints both).  The rows are
+built with numpy, in the order and with the values of the row-by-row construction.
+Outcomes map onto the closed enum :class:`LPStatus`; only ``OPTIMAL`` is ever used.
 """
 
 from __future__ import annotations
@@ -86,86 +88,108 @@ class _Layout:
         return self.size - 1
 
 
-def _abs_rows(lay: _Layout, w: np.ndarray, b: np.ndarray) -> tuple[list[np.ndarray], list[float]]:
-    rows, rhs = [], []
-    for r in range(lay.m):
-        for j in range(lay.h):
-            for sign in (1.0, -1.0):
-                row = np.zeros(lay.size)
-                row[lay.w(r, j)], row[lay.s(r, j)] = sign, -1.0
-                rows.append(row)
-                rhs.append(sign * w[r, j])
-        for sign in (1.0, -1.0):
-            row = np.zeros(lay.size)
-            row[lay.b(r)], row[lay.v(r)] = sign, -1.0
-            rows.append(row)
-            rhs.append(sign * b[r])
+def _abs_rows(lay: _Layout, w: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``±(Ŵ_rj - W_rj) <= s_rj`` and ``±(b̂_r - b_r) <= v_r``: per output row r, the
+    pairs (+, -) of each weight j, then those of the bias."""
+    m, h = lay.m, lay.h
+    per = 2 * (h + 1)  # rows per output row
+    rows = np.zeros((m * per, lay.size))
+    rhs = np.empty(m * per)
+    sign = np.tile([1.0, -1.0], h + 1)
+    for r in range(m):
+        base = r * per
+        idx = np.arange(base, base + per)
+        cols = np.repeat([lay.w(r, j) for j in range(h)] + [lay.b(r)], 2)
+        slack = np.repeat([lay.s(r, j) for j in range(h)] + [lay.v(r)], 2)
+        rows[idx, cols] = sign
+        rows[idx, slack] = -1.0
+        rhs[idx] = sign * np.repeat(np.append(w[r], b[r]), 2)
     return rows, rhs
 
 
-def _vertex_rows(lay: _Layout, regions: Sequence[Region]) -> tuple[list[np.ndarray], list[float]]:
+_last_hidden: list[tuple[tuple[Region, ...], np.ndarray]] = []
+
+
+def _hidden_vectors(regions: Sequence[Region]) -> np.ndarray:
+    """The distinct hidden vectors h(x) at the regions' vertices (rounded to 1e-15).  The
+    certifier projects one entry's regions at several margins, so the vectors of the
+    last regions are kept (Region is frozen; the regions are held here, so ``is``
+    cannot match a new object)."""
+    key = tuple(regions)
+    if _last_hidden and len(_last_hidden[0][0]) == len(key) and \
+            all(a is b for a, b in zip(_last_hidden[0][0], key, strict=True)):
+        return _last_hidden[0][1]
     hs = np.unique(np.vstack([r.hidden(r.vertices) for r in regions]).round(15), axis=0)
-    rows = []
-    for h in hs:
-        row = np.zeros(lay.size)
-        for r in range(lay.m):
-            row[[lay.s(r, j) for j in range(lay.h)]] = h
-            row[lay.v(r)] = 1.0
-        row[lay.t] = -1.0
-        rows.append(row)
-    return rows, [0.0] * len(rows)
+    _last_hidden[:] = [(key, hs)]
+    return hs
 
 
-def _entry_coefficients(lay: _Layout, region: Region, r: int, d: int, n: int) -> np.ndarray:
-    """Coefficients of K̂_i[r, d] in the LP variables."""
-    row = np.zeros(lay.size)
-    idx = [lay.w(r, j) for j in range(lay.h)]
-    if d < n:
-        row[idx] = region.hidden_A[:, d]
-    else:
-        row[idx] = region.hidden_c
-        row[lay.b(r)] = 1.0
-    return row
+def _vertex_rows(lay: _Layout, regions: Sequence[Region]) -> tuple[np.ndarray, np.ndarray]:
+    """``Σ_rj s_rj h_j(x) + Σ_r v_r <= t`` at every distinct hidden vector h(x) of a vertex."""
+    hs = _hidden_vectors(regions)
+    rows = np.zeros((len(hs), lay.size))
+    for r in range(lay.m):
+        rows[:, lay.s(r, 0):lay.s(r, 0) + lay.h] = hs
+        rows[:, lay.v(r)] = 1.0
+    rows[:, lay.t] = -1.0
+    return rows, np.zeros(len(hs))
+
+
+def _entry_coefficients(lay: _Layout, regions: Sequence[Region], n: int) -> np.ndarray:
+    """Coefficients [R, m, n+1, size] of every K̂_i[r, d] in the LP variables."""
+    coef = np.zeros((len(regions), lay.m, n + 1, lay.size))
+    a = np.stack([np.append(region.hidden_A, region.hidden_c[:, None], axis=1)
+                  for region in regions])  # [R, h, n+1]
+    for r in range(lay.m):
+        coef[:, r, :, lay.w(r, 0):lay.w(r, 0) + lay.h] = a.transpose(0, 2, 1)
+        coef[:, r, n, lay.b(r)] = 1.0
+    return coef
 
 
 def _box_rows(lay: _Layout, regions: Sequence[Region], lo: np.ndarray, hi: np.ndarray,
-              margin: float, pinned: Sequence[int]) -> tuple[list[np.ndarray], list[float],
+              margin: float, pinned: Sequence[int]) -> tuple[np.ndarray, np.ndarray,
                                                              str | None]:
+    """``K̂_i[r, d] <= hi - pad`` and ``-K̂_i[r, d] <= -(lo + pad)`` for every region i and
+    entry (r, d) that depends on the variables (in that order: regions, rows, entries),
+    or the first entry that is a constant outside P."""
     n = lo.shape[1] - 1
     pad = margin * (hi - lo)
-    rows, rhs = [], []
-    for region in regions:
-        for r in range(lay.m):
-            for d in range(n + 1):
-                coef = _entry_coefficients(lay, region, r, d, n)
-                coef[list(pinned)] = 0.0
-                if not np.any(coef):
-                    if not lo[r, d] <= 0.0 <= hi[r, d]:
-                        return [], [], (f"region {region.pattern} has K[{r}][{d}] = 0 whatever "
-                                        f"the output layer, outside [{lo[r, d]}, {hi[r, d]}]")
-                    continue
-                rows += [coef, -coef]
-                rhs += [hi[r, d] - pad[r, d], -(lo[r, d] + pad[r, d])]
+    coef = _entry_coefficients(lay, regions, n)
+    coef[..., list(pinned)] = 0.0
+    live = np.any(coef != 0.0, axis=3)  # [R, m, n+1]
+    outside = ~live & ~((lo <= 0.0) & (hi >= 0.0))[None]
+    if outside.any():
+        i, r, d = (int(v) for v in np.argwhere(outside)[0])
+        return (np.zeros((0, lay.size)), np.zeros(0),
+                f"region {regions[i].pattern} has K[{r}][{d}] = 0 whatever the output layer, "
+                f"outside [{lo[r, d]}, {hi[r, d]}]")
+    picked = coef[live]  # [k, size], in (region, r, d) order
+    upper = np.broadcast_to(hi - pad, live.shape)[live]
+    lower = np.broadcast_to(-(lo + pad), live.shape)[live]
+    rows = np.empty((2 * len(picked), lay.size))
+    rows[0::2], rows[1::2] = picked, -picked
+    rhs = np.empty(2 * len(picked))
+    rhs[0::2], rhs[1::2] = upper, lower
     return rows, rhs, None
 
 
 def _solve(a_ub: np.ndarray, b_ub: np.ndarray, size: int,
            zero: Sequence[int] = ()) -> tuple[LPStatus, np.ndarray | None]:
-    from scipy.optimize import linprog
+    """Minimise the last variable subject to ``a_ub x <= b_ub``, free variables except
+    ``zero`` (fixed at 0): HiGHS, as ``scipy.optimize.linprog(method="highs")`` calls it
+    (:mod:`nsverify.verify.highs`, the same model, options and result)."""
+    from nsverify.verify.highs import linprog_highs
 
     cost = np.zeros(size)
     cost[-1] = 1.0
-    bounds: list[tuple[float | None, float | None]] = [(None, None)] * size
-    for k in zero:
-        bounds[k] = (0.0, 0.0)
-    try:
-        res = linprog(cost, A_ub=a_ub, b_ub=b_ub, bounds=bounds, method="highs",
-                      options={"primal_feasibility_tolerance": 1e-10,
-                               "dual_feasibility_tolerance": 1e-10})
-    except (ValueError, RuntimeError):
-        return LPStatus.SOLVER_ERROR, None
-    status = _HIGHS_STATUS.get(res.status, LPStatus.SOLVER_ERROR)
-    return status, (res.x if status is LPStatus.OPTIMAL else None)
+    lower, upper = np.full(size, -np.inf), np.full(size, np.inf)
+    lower[list(zero)] = upper[list(zero)] = 0.0
+    code, x = linprog_highs(cost, a_ub, b_ub, lower, upper, _TOLERANCES)
+    status = _HIGHS_STATUS.get(code, LPStatus.SOLVER_ERROR)
+    return status, (x if status is LPStatus.OPTIMAL else None)
+
+
+_TOLERANCES = {"primal_feasibility_tolerance": 1e-10, "dual_feasibility_tolerance": 1e-10}
 
 
 def _infeasible_regions(net: ReluNetwork, regions: Sequence[Region], lo: np.ndarray,
@@ -187,8 +211,8 @@ def _attempt(net: ReluNetwork, regions: Sequence[Region], lo: np.ndarray, hi: np
         return Projection(LPStatus.INFEASIBLE, None, None, None, margin, constant_violation)
     rows, rhs = _abs_rows(lay, w, b)
     vrows, vrhs = _vertex_rows(lay, regions)
-    status, x = _solve(np.array(rows + vrows + box), np.array(rhs + vrhs + box_rhs), lay.size,
-                       fixed)
+    status, x = _solve(np.concatenate([rows, vrows, box]), np.concatenate([rhs, vrhs, box_rhs]),
+                       lay.size, fixed)
     if x is None:
         return Projection(status, None, None, None, margin, f"LP status {status.value}")
     weight = x[: lay.m * lay.h].reshape(lay.m, lay.h)

@@ -22,61 +22,96 @@ from typing import Any
 import numpy as np
 
 from nsverify.nn.network import ReluNetwork
-from nsverify.verify.exact import exact_preactivations
+from nsverify.verify.exact import IntegerNetwork
 
 __all__ = ["build_proof"]
 
-Affine = tuple[list[Fraction], Fraction]
+# A constraint A x <= b as integers over one positive denominator: A = coeffs / den,
+# b = bound / den.
+Row = tuple[list[int], int, int]
+Pre = tuple[list[int], int, int]  # a neuron's pre-activation (za · x + zc) / 2^scale
 
 
-def _row(cid: int, n: int, lower: list[Fraction], upper: list[Fraction], pre: list[Affine],
-         bits: str) -> tuple[list[Fraction], Fraction]:
-    """Constraint ``A·x <= b`` for a constraint id on the current path."""
-    if cid < 2 * n:
-        d = cid // 2
-        unit = [Fraction(int(i == d)) for i in range(n)]
-        if cid % 2 == 0:
-            return [-v for v in unit], -lower[d]
-        return unit, upper[d]
-    k = cid - 2 * n
-    a, c = pre[k]
+def _faces(lower: list[Fraction], upper: list[Fraction]) -> list[Row]:
+    """Constraint ids ``0 .. 2n-1``: ``2d`` is ``-x_d <= -lower_d``, ``2d+1`` is
+    ``x_d <= upper_d``."""
+    n, rows = len(lower), []
+    for cid in range(2 * n):
+        d, sign = cid // 2, (-1 if cid % 2 == 0 else 1)
+        face = (lower if cid % 2 == 0 else upper)[d]
+        rows.append(([sign * face.denominator * int(i == d) for i in range(n)],
+                     sign * face.numerator, face.denominator))
+    return rows
+
+
+def _row(cid: int, faces: list[Row], pre: list[Pre], bits: str) -> Row:
+    """Constraint ``cid`` on the current path: a box face, or neuron k's decided sign
+    (``"1"``: ``-a·x <= c``; ``"0"``: ``a·x <= -c``)."""
+    if cid < len(faces):
+        return faces[cid]
+    k = cid - len(faces)
+    za, zc, scale = pre[k]
     if bits[k] == "1":
-        return [-v for v in a], c
-    return list(a), -c
+        return [-v for v in za], zc, 1 << scale
+    return list(za), -zc, 1 << scale
 
 
-def _solve(columns: list[list[Fraction]], rhs: list[Fraction]) -> list[Fraction] | None:
-    """Solve M λ = rhs where M has the given columns (square), exactly; None if singular."""
-    n = len(rhs)
-    m = [[columns[j][i] for j in range(n)] + [rhs[i]] for i in range(n)]
-    for col in range(n):
-        pivot = next((r for r in range(col, n) if m[r][col] != 0), None)
-        if pivot is None:
-            return None
-        m[col], m[pivot] = m[pivot], m[col]
-        for r in range(n):
-            if r != col and m[r][col] != 0:
-                f = m[r][col] / m[col][col]
-                m[r] = [x - f * y for x, y in zip(m[r], m[col], strict=True)]
-    return [m[i][n] / m[i][i] for i in range(n)]
+def _det(matrix: list[list[int]]) -> int:
+    """The determinant of a square integer matrix (Bareiss, exact)."""
+    a = [row[:] for row in matrix]
+    n, sign, prev = len(a), 1, 1
+    for k in range(n - 1):
+        if a[k][k] == 0:
+            swap = next((r for r in range(k + 1, n) if a[r][k] != 0), None)
+            if swap is None:
+                return 0
+            a[k], a[swap] = a[swap], a[k]
+            sign = -sign
+        for i in range(k + 1, n):
+            for j in range(k + 1, n):
+                a[i][j] = (a[i][j] * a[k][k] - a[i][k] * a[k][j]) // prev
+        prev = a[k][k]
+    return sign * a[-1][-1] if n else 1
 
 
-def _farkas(sign: int, g: Affine, node: dict[str, Any], n: int, rows: Any) -> list[
+def _solve(rows: list[Row], target: list[int], scale: int) -> list[Fraction] | None:
+    """λ with ``Σ_k λ_k A_k = target / 2^scale`` for the n constraints ``rows``
+    (Cramer's rule in integers: with μ_k = λ_k / den_k, ``C μ = target / 2^scale`` for
+    the integer columns C_k = coeffs_k); None if the constraints are dependent."""
+    columns = [coeffs for coeffs, _, _ in rows]
+    matrix = [list(r) for r in zip(*columns, strict=True)]
+    det = _det(matrix)
+    if det == 0:
+        return None
+    out = []
+    for k, (_, _, den) in enumerate(rows):
+        replaced = [[*row[:k], t, *row[k + 1:]] for row, t in zip(matrix, target, strict=True)]
+        out.append(Fraction(_det(replaced) * den, det << scale))
+    return out
+
+
+def _farkas(sign: int, g: Pre, node: dict[str, Any], n: int, row: Any) -> list[
         list[Any]] | None:
-    a, c = g
-    target = [-sign * v for v in a]
+    """Multipliers proving ``sign · g >= 0`` on the node, from the vertices where
+    ``sign · g`` is smallest; None if none of their tight subsets gives λ >= 0."""
+    za, zc, scale = g
+    target = [-sign * v for v in za]
     if not any(target):
-        return [] if sign * c >= 0 else None
+        return [] if sign * zc >= 0 else None
     values = sign * np.asarray(node["values"])
     for v in np.argsort(values)[:6]:
         tight = sorted(node["tight"][int(v)])
         for subset in combinations(tight, n):
-            cons = [rows(cid) for cid in subset]
-            lam = _solve([row for row, _ in cons], target)
+            cons = [row(cid) for cid in subset]
+            lam = _solve(cons, target, scale)
             if lam is None or any(x < 0 for x in lam):
                 continue
-            if sign * c - sum((x * b for x, (_, b) in zip(lam, cons, strict=True)),
-                              Fraction(0)) >= 0:
+            # sign c - Σ λ_k b_k >= 0, with λ_k b_k = λ_k bound_k / den_k
+            slack = Fraction(sign * zc, 1 << scale) - sum(
+                (x * Fraction(bound, den) for x, (_, bound, den) in zip(lam, cons,
+                                                                         strict=True)),
+                Fraction(0))
+            if slack >= 0:
                 return [[cid, f"{x.numerator}/{x.denominator}"]
                         for cid, x in zip(subset, lam, strict=True) if x]
     return None
@@ -86,15 +121,20 @@ def build_proof(net: ReluNetwork, tree: dict[str, Any], lower: np.ndarray,
                 upper: np.ndarray) -> dict[str, Any] | None:
     """The JSON proof tree for a recorded enumeration, or None if a fix has no certificate."""
     n = net.inputs
-    lo = [Fraction(float(v)) for v in lower]
-    hi = [Fraction(float(v)) for v in upper]
-    hidden = sum(net.hidden)
-    cache: dict[str, list[Affine]] = {}
+    faces = _faces([Fraction(float(v)) for v in lower], [Fraction(float(v)) for v in upper])
+    exact = IntegerNetwork(net)
+    layer_of = [i for i, width in enumerate(net.hidden) for _ in range(width)]
+    cache: dict[str, list[Pre]] = {}
 
-    def pre_for(bits: str) -> list[Affine]:
-        key = bits.ljust(hidden, "0")
+    def pre_for(bits: str) -> list[Pre]:
+        """Pre-activations of every neuron up to the end of neuron len(bits)'s layer;
+        they depend only on the bits of the earlier layers."""
+        layer = layer_of[len(bits)]
+        key = bits[:exact.starts[layer]]
         if key not in cache:
-            cache[key] = exact_preactivations(net, key)
+            cache[key] = [(row, const, scale) for i in range(layer + 1)
+                          for za, zc, scale in [exact.layer_map(i, key)]
+                          for row, const in zip(za, zc, strict=True)]
         return cache[key]
 
     def walk(node: dict[str, Any], bits: str) -> dict[str, Any] | None:
@@ -107,7 +147,7 @@ def build_proof(net: ReluNetwork, tree: dict[str, Any], lower: np.ndarray,
         pre = pre_for(bits)
         bit = node["fix"]
         lam = _farkas(1 if bit == "1" else -1, pre[len(bits)], node, n,
-                      lambda cid: _row(cid, n, lo, hi, pre, bits))
+                      lambda cid: _row(cid, faces, pre, bits))
         if lam is None:
             return None
         rest = walk(node["then"], bits + bit)

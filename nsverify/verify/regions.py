@@ -56,9 +56,13 @@ class TightSets(Sequence[frozenset[int]]):
     def __getitem__(self, i: Any) -> Any:
         if isinstance(i, slice):
             return [self[k] for k in range(*i.indices(len(self)))]
-        row = self.bits[i]
-        return frozenset(64 * w + b for w, word in enumerate(row.tolist())
-                         for b in range(64) if word >> b & 1)
+        ids = []
+        for w, word in enumerate(self.bits[i].tolist()):
+            while word:
+                low = word & -word  # the lowest set bit
+                ids.append(64 * w + low.bit_length() - 1)
+                word ^= low
+        return frozenset(ids)
 
 
 @dataclass(frozen=True, eq=False)
