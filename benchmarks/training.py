@@ -35,8 +35,9 @@ is a rollout of H steps of the closed loop under the network (``episode = "rollo
 Run:  python benchmarks/training.py [--workers 2] [--networks 658] [--paper-networks N]
       [--cli-repeats 3] [--repeats 3] [--quick]
 ``--paper-networks`` sizes (0 skips) the paper-setting job, the longest row; ``--quick``
-runs a small version of every row, for development (not a result).  About 4 minutes of
-wall time on 2 quiet cores (about 360 CPU seconds); twice that at load 5.
+runs a small version of every row, for development (not a result).  The full run is
+about 360 CPU seconds, two thirds of them in the nsverify train jobs on 2 workers: about
+4 minutes of wall time on 2 quiet cores, 9.4 minutes measured at load 4-6.5.
 """
 
 from __future__ import annotations

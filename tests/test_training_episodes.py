@@ -180,3 +180,13 @@ def test_rollout_libraries_do_not_depend_on_the_workers(tmp_path: Path) -> None:
     one, two = (sorted((p.name, p.read_bytes()) for p in (tmp_path / w).iterdir())
                 for w in ("1", "2"))
     assert one == two and len(one) >= 4
+
+
+def test_the_live_samples_are_gathered_in_order_with_zero_weight_padding() -> None:
+    import torch
+
+    keep = np.array([[True, False, True, False], [False, False, False, True]])
+    x = torch.arange(24, dtype=torch.float64).reshape(2, 4, 3)
+    (got,), weight = ppo._gather(keep, x)
+    assert got[:, :, 0].tolist() == [[0.0, 6.0], [21.0, 12.0]]
+    assert weight.tolist() == [[1.0, 1.0], [1.0, 0.0]]
