@@ -1,6 +1,7 @@
 """Re-run every benchmark and study README.md cites, then regenerate README.md's figures.
 
-    python benchmarks/run_all.py                 # everything (budget: 45 min on 2 cores)
+    python benchmarks/run_all.py                 # everything cited (budget: 45 min, 2 cores)
+    python benchmarks/run_all.py --all           # and Study 4 (17 min more)
     python benchmarks/run_all.py --only dfa dp   # some parts
     python benchmarks/run_all.py --list          # the parts, their peers, what is missing
 
@@ -36,6 +37,7 @@ class Part:
     name: str
     argv: tuple[str, ...]
     peers: tuple[str, ...] = ()
+    in_budget: bool = True  # run without --all (README quotes its figures)
 
 
 PARTS = (
@@ -51,7 +53,9 @@ PARTS = (
     Part("distributed", ("distributed.py",), ("distributed",)),
     Part("study2", ("study2.py",)),
     Part("study3", ("study3.py",)),
-    Part("study4", ("study4.py",), ("stable_baselines3",)),
+    # 17 minutes on 2 cores (PPO to its plateau, then the planner on five workspaces):
+    # beyond the 45-minute budget, so only with --all; README quotes none of its figures.
+    Part("study4", ("study4.py",), ("stable_baselines3",), in_budget=False),
 )
 
 
@@ -81,6 +85,8 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--only", nargs="+", metavar="PART", help="run only these parts")
     parser.add_argument("--list", action="store_true", help="list the parts and exit")
+    parser.add_argument("--all", action="store_true",
+                        help="also the parts beyond the budget (study4, 17 min)")
     args = parser.parse_args()
     names = {p.name for p in PARTS}
     unknown = sorted(set(args.only or ()) - names)
@@ -88,11 +94,13 @@ def main() -> int:
         print(f"error: unknown part(s) {', '.join(unknown)}; the parts: "
               f"{', '.join(p.name for p in PARTS)}", file=sys.stderr)
         return 2
-    parts = [p for p in PARTS if not args.only or p.name in args.only]
+    parts = [p for p in PARTS if (p.name in args.only if args.only else
+                                  p.in_budget or args.all)]
     if args.list:
         for p in parts:
             lacking = missing_peers(p)
             print(f"{p.name:14} python benchmarks/{' '.join(p.argv)}"
+                  + ("" if p.in_budget else "   (only with --all)")
                   + (f"   (missing peer: {', '.join(lacking)})" if lacking else ""))
         return 0
     return _run_parts(parts, whole=not args.only)
