@@ -18,7 +18,8 @@ A certificate is a claim: the independent checker (``nsverify.checker``) re-deri
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Sequence
+import time
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
 from typing import Any
@@ -43,9 +44,12 @@ CERTIFICATE_FORMAT = "nsverify-certificate/1"
 def rational(value: Fraction | float | int) -> str:
     """The "p/q" spelling of an exact rational (floats convert exactly).
 
-    >>> rational(0.5), rational(-3)
-    ('1/2', '-3/1')
+    >>> rational(0.5), rational(-3), rational(-0.0)
+    ('1/2', '-3/1', '0/1')
     """
+    if type(value) is float:  # lowest terms, denominator > 0: what Fraction(value) holds
+        num, den = value.as_integer_ratio()
+        return f"{num}/{den}"
     f = Fraction(value)
     return f"{f.numerator}/{f.denominator}"
 
@@ -143,20 +147,41 @@ def _entry(q: int, p: int, status: str, records: list[dict[str, Any]], ks: Seque
 
 def certify_entry(net: ReluNetwork, q: int, p: int, q_lower: np.ndarray, q_upper: np.ndarray,
                   p_lower: np.ndarray, p_upper: np.ndarray, do_project: bool,
-                  projection: str = "lp") -> EntryResult:
+                  projection: str = "lp", timings: dict[str, float] | None = None) -> EntryResult:
     """Enumerate, check exactly, and (optionally) project one library entry; certified
     entries carry a split-tree completeness proof when one can be built.  ``projection``
     picks the backend that proposes the new output layer: ``"lp"`` (Prop. 2, HiGHS) or
-    ``"qp"`` (Euclidean, cvxpy + Clarabel); the exact check is the same."""
+    ``"qp"`` (Euclidean, cvxpy + Clarabel); the exact check is the same.
+
+    ``timings``: seconds are added to its ``"enumerate"``, ``"project"`` (the backend's
+    proposals), ``"certify"`` (the exact checks and the record, without the proposals)
+    and ``"proof"`` (building and checking the split-tree proof) -- for benchmarks."""
+    clock = time.perf_counter
+    start = clock()
     tree: dict[str, Any] = {}
     regions = enumerate_regions(net, q_lower, q_upper, tree)
+    enumerated = clock()
+    spent = [0.0]
+
+    def solve(*args: Any) -> Any:  # the backend, timed
+        begin = clock()
+        try:
+            return projector(projection)(*args)
+        finally:
+            spent[0] += clock() - begin
     result = _certify(net, q, p, regions, q_lower, q_upper, p_lower, p_upper, do_project,
-                      projection)
+                      projection, solve if timings is not None else None)
+    certified = clock()
     if result.record["status"] in ("certified", "projected-and-certified") and \
             2 * sum(net.hidden) + 8 <= MAX_DEPTH:  # the proof must stay readable JSON
         proof = build_proof(net, tree, q_lower, q_upper)
         if proof is not None and _proof_checks(net, proof, q_lower, q_upper, regions):
             result.record["proof"] = proof
+    if timings is not None:
+        for key, seconds in (("enumerate", enumerated - start), ("project", spent[0]),
+                             ("certify", certified - enumerated - spent[0]),
+                             ("proof", clock() - certified)):
+            timings[key] = timings.get(key, 0.0) + seconds
     return result
 
 
@@ -179,13 +204,14 @@ def _proof_checks(net: ReluNetwork, proof: dict[str, Any], q_lower: np.ndarray,
 
 def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lower: np.ndarray,
              q_upper: np.ndarray, p_lower: np.ndarray, p_upper: np.ndarray,
-             do_project: bool, projection: str = "lp") -> EntryResult:
+             do_project: bool, projection: str = "lp",
+             solve: Callable[..., Any] | None = None) -> EntryResult:
     box = _Box(p_lower, p_upper)
     if do_project and _clearly_outside([r.K for r in regions], p_lower, p_upper):
         gaps = [float(np.max(np.maximum(p_lower - r.K, r.K - p_upper))) for r in regions]
         why = (f"{sum(g > 0 for g in gaps)} region(s) outside P by up to {max(gaps):.3e} "
                "(max norm, float)")
-        return _projected(net, q, p, regions, box, p_lower, p_upper, why, projection)
+        return _projected(net, q, p, regions, box, p_lower, p_upper, why, projection, solve)
     records, ks = _region_records(net, regions)
     worst = max((box.violation(k) for k in ks), default=Fraction(0))
     if worst == 0:
@@ -196,7 +222,7 @@ def _certify(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], q_lowe
     if not do_project:
         return EntryResult(_entry(q, p, "violates", records, ks, net.inputs, None, why),
                            regions=len(regions))
-    return _projected(net, q, p, regions, box, p_lower, p_upper, why, projection)
+    return _projected(net, q, p, regions, box, p_lower, p_upper, why, projection, solve)
 
 
 def _violated_weights(regions: Sequence[Region], ks: Sequence[ExactK],
@@ -238,20 +264,31 @@ def projector(name: str) -> Any:
 
 def _attempts(net: ReluNetwork, regions: Sequence[Region], box: _Box,
               p_lower: np.ndarray, p_upper: np.ndarray,
-              projection: str = "lp") -> tuple[Any, list[ExactK], str | None]:
+              projection: str = "lp",
+              solve: Callable[..., Any] | None = None) -> tuple[Any, list[ExactK], str | None]:
     """Margins in turn, then the closed box with more and more weights pinned to 0.
 
     Returns the projection (None if none passes), the exact K of a passing one, and the
     last failure."""
-    solve = projector(projection)
+    solve = solve or projector(projection)
     plan: list[tuple[float, set[tuple[int, int]]]] = [(m, set()) for m in MARGINS]
     last = None
+    # A larger margin shrinks every box row's right-hand side (hi - m(hi - lo) and
+    # -(lo + m(hi - lo)) are monotone in m, in float too) and changes nothing else, so
+    # its LP's feasible set lies inside the smaller margin's: once the LP says
+    # "infeasible" at a margin, it is at every larger one with the same pinned weights,
+    # and those attempts (which would only `continue`) are not solved.
+    infeasible: dict[frozenset[tuple[int, int]], float] = {}
     while plan:
         margin, zero = plan.pop(0)
+        pinned = frozenset(zero)
+        if projection == "lp" and margin >= infeasible.get(pinned, math.inf) and margin > 0:
+            continue
         proj = solve(net, regions, p_lower, p_upper, margin, sorted(zero))
         if proj.status is LPStatus.INFEASIBLE:
             if margin == 0 and not zero:
                 return proj, [], None
+            infeasible[pinned] = min(margin, infeasible.get(pinned, math.inf))
             continue
         if proj.status is not LPStatus.OPTIMAL or proj.weight is None or proj.bias is None:
             last = f"projection {projection} status {proj.status.value} (margin {margin})"
@@ -277,9 +314,9 @@ def _attempts(net: ReluNetwork, regions: Sequence[Region], box: _Box,
 
 def _projected(net: ReluNetwork, q: int, p: int, regions: Sequence[Region], box: _Box,
                p_lower: np.ndarray, p_upper: np.ndarray, why: str,
-               projection: str = "lp") -> EntryResult:
+               projection: str = "lp", solve: Callable[..., Any] | None = None) -> EntryResult:
     n = net.inputs
-    proj, fixed_ks, failure = _attempts(net, regions, box, p_lower, p_upper, projection)
+    proj, fixed_ks, failure = _attempts(net, regions, box, p_lower, p_upper, projection, solve)
     if proj is not None and proj.status is LPStatus.INFEASIBLE:
         records, ks = _region_records(net, regions)
         return EntryResult(_entry(q, p, "infeasible", records, ks, n, None,
