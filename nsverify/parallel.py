@@ -45,11 +45,23 @@ def _chunksize(count: int, workers: int) -> int:
     return max(1, count // (8 * workers))
 
 
+# Maps whose function and items forked workers inherit: tasks are then (token, index) and
+# nothing but the results is pickled (the items of a certificate check are megabytes).
+_INHERITED: dict[int, tuple[Callable[[Any], Any], Sequence[Any]]] = {}
+
+
+def _inherited(task: tuple[int, int]) -> Any:
+    function, items = _INHERITED[task[0]]
+    return function(items[task[1]])
+
+
 def ordered_map(function: Callable[[T], R], items: Sequence[T], workers: int = 1,
                 chunksize: int | None = None) -> Generator[R, None, None]:
     """``function(item)`` for each of ``items`` in order, on ``workers`` processes.
 
-    ``function`` and the items must be picklable when ``workers > 1``.
+    ``function`` and the items must be picklable when ``workers > 1``.  With the ``fork``
+    start method (Linux) the workers inherit them instead: only indices go to the
+    workers and only the results come back.
     """
     if workers <= 1 or len(items) <= 1:
         for item in items:
@@ -57,17 +69,27 @@ def ordered_map(function: Callable[[T], R], items: Sequence[T], workers: int = 1
         return
     # SIGINT stays blocked while the workers are forked (they ignore it from then on) and
     # until the pool is guarded by the try below; a Ctrl-C meanwhile waits for the unblock.
+    context = multiprocessing.get_context()
+    token = id(items)
+    inherit = context.get_start_method() == "fork" and token not in _INHERITED
+    if inherit:  # set before the workers fork: they see it (and a replacement worker too)
+        _INHERITED[token] = (function, items)
     previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
     try:
-        pool = multiprocessing.get_context().Pool(min(workers, len(items)),
-                                                  initializer=_ignore_sigint)
+        pool = context.Pool(min(workers, len(items)), initializer=_ignore_sigint)
     except BaseException:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+        if inherit:
+            del _INHERITED[token]
         raise
     finished = False
     try:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
-        yield from pool.imap(function, items, chunksize or _chunksize(len(items), workers))
+        size = chunksize or _chunksize(len(items), workers)
+        if inherit:
+            yield from pool.imap(_inherited, [(token, i) for i in range(len(items))], size)
+        else:
+            yield from pool.imap(function, items, size)
         finished = True
     finally:
         if finished:
@@ -75,6 +97,8 @@ def ordered_map(function: Callable[[T], R], items: Sequence[T], workers: int = 1
         else:
             pool.terminate()
         pool.join()
+        if inherit:
+            del _INHERITED[token]
 
 
 Mapper = Callable[..., Iterator[R]]
