@@ -24,6 +24,7 @@ that what a float64 runtime computes is that value up to ``ERROR_LIMIT``.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 from fractions import Fraction
@@ -31,9 +32,9 @@ from typing import Any
 
 import numpy as np
 
-from nsverify.checker.exact import Ratio, RationalError, is_psd, parse_ratio, parse_rational
+from nsverify.checker.exact import Ratio, RationalError, is_psd, parse_rational, parse_ratios
 from nsverify.checker.floating import ERROR_LIMIT, OVERFLOW_LIMIT, cell_error_bound
-from nsverify.checker.network import Affine, ExactNetwork, Point, dot
+from nsverify.checker.network import Affine, ExactNetwork, dot
 
 __all__ = ["EntryVerdict", "Rejected", "check_entry"]
 
@@ -59,6 +60,11 @@ class Box:
     lower: list[Fraction]
     upper: list[Fraction]
 
+    def ratios(self) -> tuple[list[Ratio], list[Ratio]]:
+        """The bounds as (numerator, denominator) pairs, for integer comparisons."""
+        return ([(v.numerator, v.denominator) for v in self.lower],
+                [(v.numerator, v.denominator) for v in self.upper])
+
 
 def _check_shape(region: Any, hidden: int, m: int, n: int, i: int) -> tuple[
         str, list[Ratio], list[list[Ratio]]]:
@@ -67,35 +73,39 @@ def _check_shape(region: Any, hidden: int, m: int, n: int, i: int) -> tuple[
     pattern = region["pattern"]
     if not isinstance(pattern, str) or len(pattern) != hidden or set(pattern) - {"0", "1"}:
         raise Rejected(f"region {i}: pattern must be {hidden} characters 0/1, got {pattern!r}")
-    witness = _rationals(region["witness"], n, f"region {i} witness")
+    witness = _rationals(region["witness"], n, i, "witness")
     rows = region["K"]
     if not isinstance(rows, list) or len(rows) != m:
         raise Rejected(f"region {i}: K must have {m} rows")
-    return pattern, witness, [_rationals(r, n + 1, f"region {i} K row") for r in rows]
+    return pattern, witness, [_rationals(r, n + 1, i, "K row") for r in rows]
 
 
-def _rationals(values: Any, length: int, what: str) -> list[Ratio]:
+def _rationals(values: Any, length: int, i: int, what: str) -> list[Ratio]:
+    """Region ``i``'s list ``what`` of exactly ``length`` "p/q" rationals."""
     if not isinstance(values, list) or len(values) != length:
-        raise Rejected(f"{what} must be a list of {length} rationals")
+        raise Rejected(f"region {i} {what} must be a list of {length} rationals")
     try:
-        return [parse_ratio(v) for v in values]
+        return parse_ratios(values)
     except RationalError as exc:
-        raise Rejected(f"{what}: {exc}") from None
+        raise Rejected(f"region {i} {what}: {exc}") from None
 
 
-def _check_witness_inside(witness: list[Ratio], q: Box, pattern: str) -> None:
-    for d, ((p, den), lo, hi) in enumerate(zip(witness, q.lower, q.upper, strict=True)):
-        if not lo.numerator * den < p * lo.denominator or \
-                not p * hi.denominator < hi.numerator * den:
+def _check_witness_inside(witness: list[Ratio], q: Box, pattern: str,
+                          bounds: tuple[list[Ratio], list[Ratio]]) -> None:
+    """``bounds`` is ``q.ratios()``."""
+    for d, ((p, den), (lp, lq), (hp, hq)) in enumerate(zip(witness, *bounds, strict=True)):
+        if not lp * den < p * lq or not p * hq < hp * den:
             raise Rejected(f"region {pattern}: witness coordinate {d} = {Fraction(p, den)} is "
-                           f"not strictly inside q's [{lo}, {hi}]")
+                           f"not strictly inside q's [{q.lower[d]}, {q.upper[d]}]")
 
 
 def _check_pattern_at_witness(pre: list[Affine], witness: list[Ratio],
                               pattern: str) -> None:
-    point = Point.of_ratios(witness)
+    den = math.lcm(*(q for _, q in witness))  # the witness is nums / den (Point.of_ratios)
+    nums = [p * (den // q) for p, q in witness]
     for j, (f, bit) in enumerate(zip(pre, pattern, strict=True)):
-        sign = f.sign_at(point)
+        total = dot(f.coeffs, nums) + f.const * den  # f at the point, times den > 0
+        sign = (total > 0) - (total < 0)
         if bit == "1" and sign <= 0:
             raise Rejected(f"region {pattern}: neuron {j} has pre-activation "
                            f"{_value(f, witness)} <= 0 at the witness but the pattern says "
@@ -118,19 +128,23 @@ def _top(f: Affine, d: int) -> int:
 
 def _check_K(out: list[Affine], claimed: list[list[Ratio]], pattern: str) -> None:
     for r, (mine, theirs) in enumerate(zip(out, claimed, strict=True)):
-        for d, (p, den) in enumerate(theirs):
-            if p << mine.scale != _top(mine, d) * den:
+        scale, tops = mine.scale, (*mine.coeffs, mine.const)
+        for d, ((p, den), top) in enumerate(zip(theirs, tops, strict=True)):
+            if p << scale != top * den:
                 raise Rejected(f"region {pattern}: K[{r}][{d}] is {mine.coefficient(d)} for the "
                                f"stored weights, the certificate claims {Fraction(p, den)}")
 
 
-def _check_K_in_P(out: list[Affine], p: Box, pattern: str) -> None:
+def _check_K_in_P(out: list[Affine], p: Box, pattern: str,
+                  bounds: tuple[list[Ratio], list[Ratio]]) -> None:
+    """``bounds`` is ``p.ratios()``."""
     entries = [(f, d) for f in out for d in range(len(f.coeffs) + 1)]
-    for idx, ((f, d), lo, hi) in enumerate(zip(entries, p.lower, p.upper, strict=True)):
+    for idx, ((f, d), (lp, lq), (hp, hq)) in enumerate(zip(entries, *bounds, strict=True)):
         top = _top(f, d)
-        below = top * lo.denominator < lo.numerator << f.scale
-        above = top * hi.denominator > hi.numerator << f.scale
+        below = top * lq < lp << f.scale
+        above = top * hq > hp << f.scale
         if below or above:
+            lo, hi = p.lower[idx], p.upper[idx]
             v = f.coefficient(d)
             gap = lo - v if below else v - hi
             raise Rejected(f"region {pattern}: K entry {idx} = {float(v)!r} is "
@@ -212,16 +226,17 @@ def _check_regions(entry: dict[str, Any], net: ExactNetwork, q: Box, p: Box, m: 
     if not isinstance(regions, list) or not regions:
         raise Rejected("the entry claims no regions")
     claims, seen = [], set()
+    q_bounds, p_bounds = q.ratios(), p.ratios()
     for i, region in enumerate(regions):
         pattern, witness, k = _check_shape(region, net.hidden, m, n, i)
         if pattern in seen:
             raise Rejected(f"region {pattern} is claimed twice")
         seen.add(pattern)
-        _check_witness_inside(witness, q, pattern)
+        _check_witness_inside(witness, q, pattern, q_bounds)
         pre, out = net.pre(pattern), net.output(pattern)
         _check_pattern_at_witness(pre, witness, pattern)
         _check_K(out, k, pattern)
-        _check_K_in_P(out, p, pattern)
+        _check_K_in_P(out, p, pattern, p_bounds)
         claims.append((pattern, pre, out))
     return claims
 

@@ -11,7 +11,7 @@ import re
 from fractions import Fraction
 
 __all__ = ["MAX_DIGITS", "Ratio", "RationalError", "is_psd", "parse_ratio", "parse_rational",
-           "sqrt_upper"]
+           "parse_ratios", "sqrt_upper"]
 
 MAX_DIGITS = 4000
 
@@ -33,6 +33,21 @@ def parse_ratio(text: object) -> Ratio:
     if found is None:
         raise RationalError(_why_not(text))
     return int(found[1]), int(found[2])
+
+
+def parse_ratios(texts: list[object]) -> list[Ratio]:
+    """:func:`parse_ratio` of every string, in one loop (the checker's hot path).
+
+    >>> parse_ratios(["1/2", "-3/1"])
+    [(1, 2), (-3, 1)]
+    """
+    match, out = _RATIO.fullmatch, []
+    for text in texts:
+        found = match(text) if isinstance(text, str) else None
+        if found is None:
+            raise RationalError(_why_not(text))
+        out.append((int(found[1]), int(found[2])))
+    return out
 
 
 # exactly -?[0-9]+/[1-9][0-9]*, ASCII digits only, at most MAX_DIGITS on each side

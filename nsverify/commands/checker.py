@@ -58,7 +58,10 @@ def _mapper(workers: int, console: Console, mode: CacheMode,
     earlier check of exactly these jobs from the trust cache instead (nsverify.cache).
     Only checks that ran on this machine are stored."""
     def mapper(function: Any, jobs: list[Any]) -> list[Any]:
-        name = cache.key(jobs) if mode != "off" else None
+        # the jobs' hash names a cache record: needed to look one up, or to store one
+        # (never for verdicts computed on Dask workers)
+        needed = mode == "use" or (mode == "refresh" and not remote(scheduler))
+        name = cache.key(jobs) if needed else None
         cached, note = cache.lookup(name) if name is not None and mode == "use" else (None, None)
         if note:
             warn(console, note)
