@@ -4,9 +4,16 @@
 :class:`distributed.LocalCluster` of N single-threaded worker processes, for the length
 of the command).  Dask's scheduler does the scheduling; nothing here schedules.
 
-* **Data movement.**  The client sends each task the bytes it needs as task arguments
-  (the jobs carry their weights, boxes and options); workers read and write no file, and
-  the client writes every output, atomically, as on the local path.
+* **Data movement.**  The items are cut into chunks (about 8 per worker) and each chunk
+  is pickled once, by the standard C pickler, into the bytes its task carries: Dask moves
+  opaque bytes instead of serialising (and the scheduler deserialising) every object of
+  every job.  Nothing is shared between chunks, so nothing is scattered; a task carries
+  its data, so when a worker dies Dask can run it again anywhere.  Workers read and
+  write no file, and the client writes every output, atomically, as on the local path.
+* **Warm workers.**  ``dask worker ADDRESS --preload nsverify.distributed`` imports the
+  modules the jobs run (:data:`PRELOAD`) when a worker starts; without it, the client
+  asks every worker to import them as soon as it connects (:func:`warm_up`, not waiting
+  for the answer), so they do while the client pickles the chunks.
 * **Identical results.**  The per-item functions are the local path's, the items are cut
   into chunks in a fixed order, and the results are yielded in item order whatever the
   order in which chunks finish or the number of workers.
@@ -25,7 +32,9 @@ of the command).  Dask's scheduler does the scheduling; nothing here schedules.
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
+import pickle
 import time
 import uuid
 from collections.abc import Callable, Iterator, Sequence
@@ -33,12 +42,35 @@ from typing import Any, TypeVar
 
 from nsverify.errors import ResourceError, UsageError
 
-__all__ = ["NO_WORKER_GRACE", "connect", "dask_map", "parse_address"]
+__all__ = ["NO_WORKER_GRACE", "PRELOAD", "connect", "dask_map", "dask_setup", "parse_address",
+           "warm_up"]
 
 T = TypeVar("T")
 R = TypeVar("R")
 NO_WORKER_GRACE = 30.0  # seconds without any worker before a run is given up
 Progress = Callable[[int], None]
+
+#: What the per-item functions of the commands import (checker, certifier, kernel, the
+#: solvers behind them): a worker that has them loaded starts on its first task at once.
+PRELOAD = ("numpy", "scipy.optimize", "z3", "flint", "nsverify.checker.report",
+           "nsverify.checker.proof", "nsverify.commands.library", "nsverify.verify.certify",
+           "nsverify.verify.highs", "nsverify.abstraction.mdp")
+
+
+def warm_up(modules: Sequence[str] = PRELOAD) -> int:
+    """Import ``modules`` here (those that cannot be imported are skipped); how many are
+    loaded.  Run on every worker by :func:`dask_setup` or by the client."""
+    loaded = 0
+    for name in modules:
+        with contextlib.suppress(ImportError):
+            importlib.import_module(name)
+            loaded += 1
+    return loaded
+
+
+def dask_setup(worker: Any) -> None:
+    """``dask worker --preload nsverify.distributed``: load :data:`PRELOAD` at start-up."""
+    warm_up()
 
 
 def parse_address(address: str) -> tuple[str, int | None]:
@@ -82,6 +114,8 @@ def connect(address: str) -> Iterator[Any]:
         raise ResourceError(f"cannot reach the Dask scheduler at {address}: {exc}",
                             hint="check the address, and that `dask scheduler` runs there "
                                  "and its port is open.") from None
+    with contextlib.suppress(Exception):  # workers import while the client prepares
+        client.run(warm_up, wait=False)
     try:
         yield client
     finally:
@@ -119,9 +153,10 @@ def _local_cluster(factory: Any, count: int) -> tuple[Any, Any]:
                        security=security, protocol="tls://"), security
 
 
-def _apply(function: Callable[[T], R], chunk: Sequence[T]) -> list[R]:
-    """One task: the local path's function over a chunk of items."""
-    return [function(item) for item in chunk]
+def _apply(function: Callable[[T], R], chunk: Sequence[T] | bytes) -> list[R]:
+    """One task: the local path's function over a chunk of items (pickled by the client)."""
+    items = pickle.loads(chunk) if isinstance(chunk, bytes) else chunk
+    return [function(item) for item in items]
 
 
 def _chunks(items: Sequence[T], size: int) -> list[Sequence[T]]:
@@ -175,7 +210,10 @@ def dask_map(client: Any, address: str, function: Callable[[T], R], items: Seque
     size = chunk or max(1, len(items) // (8 * max(_workers(client), 1)))
     parts = _chunks(items, size)
     tag = uuid.uuid4().hex[:12]
-    futures = [client.submit(_apply, function, part, key=f"nsverify-{tag}-{i}", pure=False)
+    # each chunk pickled once by the C pickler: Dask then moves opaque bytes, instead of
+    # walking (and the scheduler unpickling) every object of every job
+    futures = [client.submit(_apply, function, pickle.dumps(list(part), protocol=5),
+                             key=f"nsverify-{tag}-{i}", pure=False)
                for i, part in enumerate(parts)]
     index = {f.key: i for i, f in enumerate(futures)}
     ready: dict[int, list[R]] = {}
