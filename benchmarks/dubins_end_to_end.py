@@ -64,11 +64,17 @@ def run(out: Path, train: bool, repeats: int) -> int:
 
 
 def _figures(out: Path, train: bool, timing: Timing) -> tuple[list[list[str]], dict[str, str]]:
-    """The rows of the results table and the facts README.md quotes."""
+    """The rows of the results table and the facts README.md quotes (a lower bound
+    rounded down)."""
+    from fractions import Fraction
+
+    from nsverify.report.tables import floor_text
+
     sim = json.loads((out / "simulation.json").read_text())
     low, high = sim["clopper_pearson_95"]
     bound = sim["bound_theorem1"]
-    formal = "vacuous" if bound is None or bound >= 1 else f"{sim['value_min'] - bound:.4f}"
+    formal = "not certified" if bound is None else "vacuous" if bound >= 1 else \
+        floor_text(Fraction(sim["value_min"]) - Fraction(bound), 4)
     rate = f"{sim['rate']:.4f} [{low:.4f}, {high:.4f}]"
     robot_interval, robot_rate = _interval(out / "robot" / "bound.json"), \
         _rate(out / "robot" / "simulation.json")
@@ -85,7 +91,7 @@ def _figures(out: Path, train: bool, timing: Timing) -> tuple[list[list[str]], d
         "model's value: computed, not a guarantee |",
         "| formal lower bound V̂_0 - H·Z·Δ^NN (Theorem 1) | "
         f"{'vacuous (the bound is >= 1)' if formal == 'vacuous' else formal} | proved under "
-        "the model's assumptions |",
+        "the model's assumptions (when certified) |",
         f"| simulated satisfaction, {sim['runs']} runs | {sim['rate']:.4f}, 95% "
         f"Clopper-Pearson [{low:.4f}, {high:.4f}] | estimated on the true kernel |"])
     facts = {"demo_time": f"{timing.median:.0f} s (median of {timing.repeats} runs; min "

@@ -44,6 +44,7 @@ THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"
                     "NUMBA_NUM_THREADS")
 STARTED = time.strftime("%Y-%m-%d %H:%M:%S %Z")
 LOAD_BEFORE = os.getloadavg()
+_COMMIT_AT_START: list[str] = []  # the code's state when this script started
 
 
 @dataclass(frozen=True)
@@ -108,16 +109,23 @@ def threads() -> str:
 
 def commit() -> str:
     """The short commit of the checkout, marked when nsverify/, benchmarks/ or specs/
-    differ from it (a result measured on uncommitted code says so)."""
+    differ from it (a result measured on uncommitted code says so), or when it is not
+    the state the run started in (the code changed during the run)."""
     head = _git("rev-parse", "--short", "HEAD")
     dirty = _git("status", "--porcelain", "--", "nsverify", "benchmarks", "specs",
                  ":!benchmarks/results")
-    return head + (" (with uncommitted changes)" if dirty else "")
+    now = head + (" (with uncommitted changes)" if dirty else "")
+    if _COMMIT_AT_START and _COMMIT_AT_START[0] != now:
+        return f"{now} (changed during the run, which started at {_COMMIT_AT_START[0]})"
+    return now
 
 
 def _git(*args: str) -> str:
     return subprocess.run(["git", *args], cwd=ROOT, text=True, capture_output=True,
                           check=False).stdout.strip()
+
+
+_COMMIT_AT_START.append(commit())
 
 
 def load(values: Sequence[float] | None = None) -> str:

@@ -135,6 +135,8 @@ def robot(folder: Path, rows: list[list[str]], results: dict[str, str]) -> None:
 def fine(folder: Path, spec: str, name: str, rows: list[list[str]],
          results: dict[str, str]) -> None:
     """robot2d_fine (or its one-cell variant): the demo's flow."""
+    from nsverify.report.tables import ceil_text
+
     pairs, lib = str(folder / f"{name}.pairs.json"), str(folder / f"lib_{name}")
     cert, key, plan = f"{lib}/certificate.json", str(folder / "key"), str(folder / f"{name}.plan")
     _, doc, _ = run(["bound", spec, "--all-pairs", "--pairs-out", pairs, "--json"], rows, name)
@@ -150,7 +152,7 @@ def fine(folder: Path, spec: str, name: str, rows: list[list[str]],
     low = min(r["value"] for r in doc["initial"])
     results[f"{name}_robust"] = interval(doc, short=True)
     results[f"{name}_value"] = f"{low:.4f}"
-    results[f"{name}_theorem1"] = f"{doc['bound_theorem1']:.4g}"
+    results[f"{name}_theorem1"] = ceil_text(doc["bound_theorem1"], 4)
     summary = folder / f"{name}.sim.json"
     run(["simulate", plan, "--library", lib, "--spec", spec, "--public-key", f"{key}.pub",
          "--certificate", cert, "--episodes", str(RUNS), "--summary", str(summary)], rows,
@@ -163,6 +165,8 @@ COARSE = ("cells = [20, 20]", "cells = [10, 10]")
 
 
 def refined(folder: Path, rows: list[list[str]], results: dict[str, str]) -> None:
+    from nsverify.report.tables import ceil_text, floor_text
+
     """What refinement buys: robot2d_fine on 2 m cells (10 x 10), with constant networks
     on every pair, then ``adapt`` to the target 0.85: each round's proved min
     sound_lower and max sound_upper (the checker's) and V̂_0, from adapt.json."""
@@ -178,8 +182,8 @@ def refined(folder: Path, rows: list[list[str]], results: dict[str, str]) -> Non
         cells = " x ".join(str(c) for c in r["state_cells"])
         results[f"{name}_round{r['round']}"] = \
             f"{name}, adapt round {r['round']} ({cells} cells, {r['networks']} networks): " \
-            f"proved [{r['proved_lower']:.6f}, {r['proved_upper']:.6f}] over X0; min V̂_0 " \
-            f"{r['min_value']:.4f} (estimated)"
+            f"proved [{floor_text(r['proved_lower'], 6)}, {ceil_text(r['proved_upper'], 6)}]" \
+            f" over X0; min V̂_0 {r['min_value']:.4f} (estimated)"
     results[f"{name}_outcome"] = f"{name}, adapt's outcome: {record['outcome']['stop']}"
 
 

@@ -50,9 +50,13 @@ def record(name: str, results: Path = RESULTS) -> dict[str, object] | str:
     except (OSError, ValueError) as exc:
         return f"{name}.json cannot be read ({exc}); run the benchmark"
     prov = data.get("provenance", {}) if isinstance(data, dict) else {}
-    missing = [k for k in PROVENANCE if not str(prov.get(k, "")).strip()]
+    missing = [k for k in PROVENANCE if not isinstance(prov.get(k), str) or
+               not prov[k].strip()]
     if missing:
         return f"{name}.json: its provenance lacks {', '.join(missing)}"
+    if "uncommitted" in prov["commit"] or "changed during" in prov["commit"]:
+        return (f"{name}.json was measured on code that is not a commit ({prov['commit']}); "
+                "commit, then run the benchmark again")
     return data  # type: ignore[no-any-return]
 
 

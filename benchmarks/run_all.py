@@ -50,7 +50,7 @@ PARTS = (
     Part("dfa", ("dfa.py",), ("spot",)),
     Part("tables", ("tables.py",), ("stormpy",)),
     Part("training", ("training.py",), ("stable_baselines3",)),
-    Part("distributed", ("distributed.py",), ("distributed",)),
+    Part("distributed", ("distributed.py",), ("dask",)),  # not benchmarks/distributed.py
     Part("study2", ("study2.py",)),
     Part("study3", ("study3.py",)),
     # 17 minutes on 2 cores (PPO to its plateau, then the planner on five workspaces):
@@ -121,16 +121,16 @@ def _run_parts(parts: list[Part], whole: bool) -> int:
             rows.append([part.name, f"python benchmarks/{' '.join(part.argv)}", str(code),
                          f"{seconds:.0f}", ", ".join(lacking) or "-"])
             progress.advance(bar)
-    readme = subprocess.run([sys.executable, "-m", "benchmarks.readme"], cwd=ROOT,
-                            check=False).returncode
     note = (f"total {total / 60:.1f} min (budget {BUDGET_S // 60} min: "
-            f"{'met' if total <= BUDGET_S else 'MISSED'}); README.md regenerated: exit {readme}")
-    if whole:  # a partial run is not a record of the whole
+            f"{'met' if total <= BUDGET_S else 'MISSED'})")
+    if whole:  # a partial run is not a record of the whole; written before README reads it
         emit("run_all", "All benchmarks, one after the other",
              ["part", "command", "exit", "seconds", "missing peers"], rows, [note],
              facts={"total": f"{total / 60:.0f} min"}, repeats=1)
-    else:
-        print(note)
+    print(note)
+    readme = subprocess.run([sys.executable, "-m", "benchmarks.readme"], cwd=ROOT,
+                            check=False).returncode
+    print(f"README.md regenerated: exit {readme}")
     return 1 if status or readme else 0
 
 

@@ -74,3 +74,13 @@ def test_the_plot_marks_the_first_goal_visit_not_the_end() -> None:
     run = np.array([[0.5], [3.0], [3.6], [3.9], [3.2], [np.nan]])
     assert _first_goal(task, run)[0] == 3.6  # type: ignore[index]
     assert _first_goal(task, np.array([[0.5], [1.0]])) is None
+
+
+def test_an_obstacle_the_formula_allows_at_that_step_is_not_the_cause() -> None:
+    task = loads_task(SPEC.replace("G[0,3] !obs", "G[2,3] !obs"))
+    runs = np.array([[0.5, 2.2, 1.5, 1.0],    # in obs at step 1 only: allowed there
+                     [0.5, 1.5, 2.2, 2.8]])   # in obs at step 2: forbidden
+    sim = Simulation(runs[:, :, None], np.array([False, False]), np.zeros(2, dtype=np.int64))
+    counts = failure_causes(task, Runtime(), sim)  # type: ignore[arg-type]
+    assert counts["met a region the formula avoids"] == 1
+    assert counts["ran out of the horizon"] == 1

@@ -314,15 +314,21 @@ def test_spec_check_warns_when_the_initial_set_starts_in_an_obstacle(
     text = (ROOT / "specs" / "dubins.toml").read_text()
     start = "initial = [ { lower = [0.5, 1.0, 0.0], upper = [1.0, 1.5, 6.283185307179586] } ]"
     assert start in text
-    for box, expect in (("[1.0, 2.0, 0.0], upper = [2.0, 3.0", "all 32 initial cells meet"),
-                        ("[0.5, 2.0, 0.0], upper = [1.5, 2.5", "8 of the 16 initial cells"),
+    for box, expect in (("[1.0, 2.0, 0.0], upper = [2.0, 3.0", "from all 32 initial cells"),
+                        ("[0.5, 2.0, 0.0], upper = [1.5, 2.5", "from 8 of the 16 initial"),
                         ("[0.5, 1.0, 0.0], upper = [1.0, 1.5", None)):
         spec = tmp_path / "s.toml"
         spec.write_text(text.replace(start, f"initial = [ {{ lower = {box}, "
                                             "6.283185307179586] } ]"))
         assert main(["spec", "check", str(spec)]) == 0
         err = capsys.readouterr().out
+        err = " ".join(err.split())
         if expect is None:
-            assert "which the formula avoids" not in err
+            assert "cannot be satisfied" not in err
         else:
-            assert expect in err and "[propositions].obs, which the formula avoids" in err
+            assert expect in err and "labelled obs" in err
+    later = text.replace(start, "initial = [ { lower = [1.0, 2.0, 0.0], upper = [2.0, 3.0, "
+                                "6.283185307179586] } ]").replace("G[0,40] !obs", "G[1,40] !obs")
+    spec.write_text(later)  # an obstacle avoided from step 1 on: a start in it is no failure
+    assert main(["spec", "check", str(spec)]) == 0
+    assert "cannot be satisfied" not in capsys.readouterr().out

@@ -335,6 +335,11 @@ def _theorem_only(console: Console, doc: dict[str, Any], target: float | None,
     doc["imdp"] = None
     for row in doc.get("initial", []):
         row["sound_lower"] = row["sound_upper"] = None
+    if not doc["checker"]["agrees"]:  # Theorem 1 is then the only guarantee: it must check
+        console.print(f"the trusted checker does not confirm the Theorem 1 bound "
+                      f"({doc['checker']['reason'] or 'its Z-free bound is larger'}); no "
+                      "guaranteed bound is claimed")
+        return 1
     if as_json:
         print(json.dumps(doc, sort_keys=True))
     else:

@@ -482,15 +482,15 @@ def _dubins_lines(path: Path) -> list[str]:
     what it says when it was computed, e.g. ``bound`` without ``--no-interval``)."""
     interval = _proved_interval(_read_json(path))
     said = ("The demo's `bound --no-interval` does not compute the Dubins plan's proved "
-            "interval" if interval is None else
-            f"`bound` proves {_interval_text(interval)} for the Dubins plan's initial cells")
+            "interval, because on this grid it is expected to be loose" if interval is None
+            else f"`bound` proves {_interval_text(interval)} for the Dubins plan's initial "
+                 "cells")
     return ["## The Dubins scenario's proved interval", "",
-            f"{said}: at this grid the interval abstraction cannot prove much above 0.  A "
-            "cell (0.5 m) is wider than a step (0.3 m) and the noise small (σ = 0.05 m), "
-            "so the mean of a step from a cell can lie well inside that same cell; the "
-            "abstraction forgets where in the cell the car is, so its adversary may keep "
-            "the car in its cell step after step.  `nsverify bound` without "
-            "`--no-interval` computes it (most of a minute here).  V̂_0 and the simulated "
+            f"{said}: a cell (0.5 m) is wider than a step (0.3 m) and the noise small "
+            "(σ = 0.05 m), so the mean of a step from a cell can lie well inside that same "
+            "cell; the abstraction forgets where in the cell the car is, so its adversary "
+            "may keep the car in its cell step after step.  `nsverify bound` without "
+            "`--no-interval` computes it (the longest step on this grid).  V̂_0 and the simulated "
             "rate above are estimates; a non-vacuous proved bound needs cells narrower "
             "than a step: grid refinement, `nsverify adapt`, whose rounds stop when the "
             "proved bound reaches p (docs/guarantees.md, \"What refinement buys\").  For "

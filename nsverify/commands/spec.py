@@ -53,28 +53,34 @@ def _print_warnings(console: Console, task: Task) -> None:
 
 
 def initial_warnings(task: Task) -> list[str]:
-    """Initial cells that start in a region the formula avoids (a negative-polarity
-    proposition: the cell meets one of its boxes), which make the task impossible from
-    there: the planner gives them V̂_0 = 0 and runs from points in the box fail at once.
+    """Initial cells from which the task cannot be satisfied at all: the formula's DFA,
+    reading the cell's sound label at step 0, is in a state from which no word is
+    accepted (e.g. the cell meets an obstacle of ``G[0,H] !obs``; not of ``G[1,H] !obs``).
+    The planner gives such cells V̂_0 = 0.
 
     >>> from nsverify.spec import load_task
     >>> from nsverify.commands.demo import default_specs_dir
     >>> initial_warnings(load_task(default_specs_dir() / "dubins.toml"))
     []
     """
-    polarity = dict(task.labelling.polarity)
-    avoided = [name for name, kind in polarity.items() if kind == "negative"]
-    out = []
-    for name in avoided:
-        hit = [int(q) for q in task.x0 if name in task.labelling.letter(int(q))]
-        if hit:
-            share = f"all {len(hit)}" if len(hit) == len(task.x0) else \
-                f"{len(hit)} of the {len(task.x0)}"
-            out.append(f"{task.path or '<spec>'}: {share} initial cells meet "
-                       f"[propositions].{name}, which the formula avoids: the task cannot be "
-                       f"satisfied from them (V̂_0 = 0; first such cell {hit[0]}, box "
-                       f"{_cell_box(task, hit[0])}); move [task].initial out of {name}")
-    return out
+    from nsverify.planning.product import task_dfa
+
+    dfa = task_dfa(task)
+    delta = np.asarray(dfa.delta, dtype=np.int64)
+    live = np.isin(np.arange(dfa.n_states), list(dfa.accepting))
+    for _ in range(dfa.n_states):
+        live = live | live[delta].any(axis=1)
+    starts = delta[dfa.initial, task.labelling.cell_letter[task.x0]]
+    hit = [int(q) for q, s in zip(task.x0.tolist(), starts.tolist(), strict=True)
+           if not live[s]]
+    if not hit:
+        return []
+    share = f"all {len(hit)}" if len(hit) == len(task.x0) else f"{len(hit)} of the {len(task.x0)}"
+    letter = ", ".join(sorted(task.labelling.letter(hit[0]))) or "no proposition"
+    return [f"{task.path or '<spec>'}: the task cannot be satisfied from {share} initial "
+            f"cells (V̂_0 = 0): the formula fails as soon as a run starts there (first such "
+            f"cell {hit[0]}, box {_cell_box(task, hit[0])}, labelled {letter}); move "
+            "[task].initial"]
 
 
 def _cell_box(task: Task, q: int) -> str:

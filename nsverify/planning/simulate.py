@@ -163,13 +163,13 @@ CAUSES = ("met a region the formula avoids", "left X", "reached a cell without a
 
 def failure_causes(task: Task, runtime: ComposedPlanner, sim: Simulation) -> dict[str, int]:
     """The failed runs of ``sim`` by cause (:data:`CAUSES`), replayed from their
-    trajectories: a run *met a region the formula avoids* when a point it visited lies
-    in a region of a proposition the formula uses only negated (true labels: an
-    obstacle); else it *left X* when it stopped early with neither of the runtime's stops
-    holding where it stopped; else it *reached a cell without a network* (the plan over
-    the verified pairs has none there); else it *ran out of the horizon* (it was still
-    running at step H or past a deadline of the formula, or the plan's own sound labels
-    ruled it out: its DFA cannot accept).
+    trajectories: a run *met a region the formula avoids* when its true DFA failed at a
+    step where it was in a region of a proposition the formula uses only negated (true
+    labels: an obstacle, when the formula forbade it); else it *left X* when it stopped
+    early with neither of the runtime's stops holding where it stopped; else it
+    *reached a cell without a network* (the plan over the verified pairs has none
+    there); else it *ran out of the horizon* (it was still running at step H or past a
+    deadline of the formula, or the plan's own sound labels ruled it out).
 
     >>> CAUSES[:2]
     ('met a region the formula avoids', 'left X')
@@ -200,15 +200,23 @@ def failure_causes(task: Task, runtime: ComposedPlanner, sim: Simulation) -> dic
 
 
 def _met_avoided(task: Task, traj: np.ndarray) -> np.ndarray:
-    """Runs with a visited point in a region of a proposition the formula avoids (one
-    that occurs only negated), by the true labels (closed boxes)."""
-    avoided = [name for name, kind in task.labelling.polarity if kind == "negative"]
-    regions, met = task.regions(), np.zeros(len(traj), dtype=bool)
-    points = traj.reshape(-1, traj.shape[2])
-    here = np.isfinite(points[:, 0])
-    for name in avoided:
-        inside = np.zeros(len(points), dtype=bool)
-        for box in regions[name]:
-            inside[here] |= box.contains_points(points[here])
-        met |= inside.reshape(traj.shape[:2]).any(axis=1)
+    """Runs whose true DFA (true labels, closed boxes) fell into a state from which it
+    cannot accept at a step where the run was in a region of a proposition the formula
+    avoids (one that occurs only negated): the run met an obstacle while the formula
+    forbade it (``G[1,H] !obs`` does not forbid it at step 0)."""
+    truth = compile_dfa(task.formula)
+    delta = np.asarray(truth.delta, dtype=np.int64)
+    live = np.isin(np.arange(truth.n_states), list(truth.accepting))
+    for _ in range(truth.n_states):
+        live = live | live[delta].any(axis=1)
+    polarity = dict(task.labelling.polarity)
+    bits = sum(1 << i for i, name in enumerate(truth.propositions)
+               if polarity.get(name) == "negative")
+    t = np.full(len(traj), truth.initial, dtype=np.int64)
+    met = np.zeros(len(traj), dtype=bool)
+    for k in range(traj.shape[1]):
+        here = np.flatnonzero(np.isfinite(traj[:, k, 0]) & live[t])
+        letters = true_letters(task, traj[here, k], truth.propositions)
+        t[here] = delta[t[here], letters]
+        met[here] |= ~live[t[here]] & (letters & bits != 0)
     return met

@@ -128,15 +128,18 @@ def _first_goal(task: Task, traj: np.ndarray) -> np.ndarray | None:
     return points[hits[0]] if len(hits) else None
 
 
-def _run_legend(ax: Any) -> None:
+def _run_legend(ax: Any, goals: bool = True) -> None:
     from matplotlib.lines import Line2D
 
     handles, _ = ax.get_legend_handles_labels()
     handles += [Line2D([], [], color="tab:green", lw=1, label="run satisfies the task"),
                 Line2D([], [], color="tab:red", lw=1, label="run fails"),
-                Line2D([], [], marker="o", color="black", lw=0, ms=4, label="start"),
-                Line2D([], [], marker="D", color="tab:blue", lw=0, ms=4,
-                       label="first visit of a goal region"),
+                Line2D([], [], marker="o", color="black", lw=0, ms=4, label="start")]
+    if goals:
+        handles.append(Line2D([], [], marker="D", color="tab:blue", lw=0, ms=4,
+                              label="satisfying run: first visit of a\nregion the formula "
+                                    "uses positively"))
+    handles += [
                 Line2D([], [], marker="*", color="tab:green", lw=0, ms=7,
                        label="end (satisfied): the task's\nautomaton accepted at this step"),
                 Line2D([], [], marker="x", color="tab:red", lw=0, ms=6,
@@ -154,7 +157,7 @@ def plot_trajectories(task: Task, trajectories: np.ndarray, success: np.ndarray,
     _runs(ax, task, trajectories, success, limit)
     ax.set_title(f"{title}\n(first {min(limit, len(success))} of {len(success)} runs shown)",
                  fontsize=9)
-    _run_legend(ax)
+    _run_legend(ax, task.n > 1)
     _save(fig, path)
 
 

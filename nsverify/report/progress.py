@@ -1,4 +1,5 @@
-"""Progress for long commands: a rich bar with an ETA on a terminal, plain lines elsewhere.
+"""Progress for long commands: a rich bar with an ETA on a terminal, plain lines elsewhere
+(both with the same ETA rule).
 
 Off a terminal (output redirected to a file or a pipe) a bar would print nothing useful,
 so :class:`Reporter` prints one plain line at most every :data:`PLAIN_EVERY` seconds and
@@ -35,7 +36,6 @@ from rich.progress import (
     Progress,
     TextColumn,
     TimeElapsedColumn,
-    TimeRemainingColumn,
 )
 
 __all__ = ["PLAIN_EVERY", "Reporter"]
@@ -68,9 +68,11 @@ class Reporter:
         self.bar: Progress | None = None
         if console.is_terminal:
             self.bar = Progress(TextColumn("{task.description}", markup=False), BarColumn(),
-                                MofNCompleteColumn(), TimeElapsedColumn(), TextColumn("ETA"),
-                                TimeRemainingColumn(), console=console, transient=True)
-            self.job = self.bar.add_task(description, total=total, completed=done)
+                                MofNCompleteColumn(), TimeElapsedColumn(),
+                                TextColumn("{task.fields[eta]}"), console=console,
+                                transient=True)
+            self.job = self.bar.add_task(description, total=total, completed=done,
+                                         eta="ETA pending")
 
     def __enter__(self) -> Reporter:
         if self.bar is not None:
@@ -87,18 +89,21 @@ class Reporter:
         self.done += count
         if self.first is None:
             self.first = (time.perf_counter(), self.done)
-        if self.bar is not None:
-            self.bar.advance(self.job, count)
-            return
         now = time.perf_counter()
+        if self.bar is not None:
+            self.bar.update(self.job, advance=count, eta=self._eta_text(now))
+            return
         if now - self.last >= PLAIN_EVERY or self.done >= self.total:
             self._line(now)
 
     def _line(self, now: float) -> None:
         self.last = now
         elapsed = now - self.start
-        eta = eta_seconds(self.total, self.done, self.first, now)
-        left = "ETA 0 s" if self.done >= self.total else \
-            "ETA pending" if eta is None else f"ETA {eta:.0f} s"
         self.console.print(f"{self.description}: {self.done}/{self.total}, {elapsed:.1f} s "
-                           f"elapsed, {left}", markup=False, highlight=False)
+                           f"elapsed, {self._eta_text(now)}", markup=False, highlight=False)
+
+    def _eta_text(self, now: float) -> str:
+        """The bar's and the plain lines' ETA (the same rule for both)."""
+        eta = eta_seconds(self.total, self.done, self.first, now)
+        return "ETA 0 s" if self.done >= self.total else \
+            "ETA pending" if eta is None else f"ETA {eta:.0f} s"
