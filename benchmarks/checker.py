@@ -1,10 +1,19 @@
 """Exact checker benchmark (issue 15, item 3): the Study-2 certificate, ms per entry.
 
 Builds the 658-network Study-2 library (random 3-6-1 networks on Dubins cells, projected
-and certified by ``check-library``), then checks its certificate with today's checker
-and with the baseline -- the checker as it was before the integer rewrite (commit
-dc16fc2, ``Fraction`` arithmetic), loaded from git into a temporary package -- side by
-side in one process, one worker each, median of --repeats runs.  Verdicts must agree.
+and certified by ``check-library``), then checks its certificate in this process, one
+entry after the other, with today's checker and with the baseline -- the checker as it
+was before the integer rewrite (commit dc16fc2, ``Fraction`` arithmetic), loaded from git
+into a temporary package -- alternated run by run, min / median of --repeats runs each.
+Verdicts must agree.
+
+"ms per entry" is the checker's own exact time per entry (``seconds_exact``: witnesses,
+patterns, K, K in P, Lipschitz, the split-tree proof and the float64 error bound), the
+figure the target is stated for, two ways: the mean over the entries of each entry's
+fastest of the runs (what the code costs; a millisecond-long entry that another process
+preempted in one run is not charged for it), and each run's mean (min / median over the
+runs; on a shared machine it moves with the load).  "wall" is the whole
+``check_certificate`` call (reading and hashing the files included).
 
 Run:  python benchmarks/checker.py [--repeats 3]
 """
@@ -19,15 +28,17 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 SPEC = ROOT / "specs" / "dubins.toml"
 BASELINE = "dc16fc2"
+TARGET_MS = 1.0
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from harness import emit, load, ratio  # noqa: E402
+from harness import Timing, emit, limit_threads, load, ratio  # noqa: E402
 
 
 def _library(folder: Path) -> Path:
@@ -40,14 +51,15 @@ def _library(folder: Path) -> Path:
                         replace=False)
     pairs = sorted((int(r // 240), int(r % 240)) for r in picked)
     pairs, nets = random_library(task.state_grid, task.controller_grid, (6,), pairs, seed=0)
-    save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets)
+    save_library(folder / "lib", task.state_grid, task.controller_grid, pairs, nets,
+                 spec_sha256=task.sha256)
     subprocess.run([sys.executable, "-m", "nsverify", "check-library", str(folder / "lib"),
                     "--spec", str(SPEC), "--project", "-o", str(folder / "fixed"),
                     "--workers", "2"], check=True, capture_output=True)
     return folder / "fixed"
 
 
-def _baseline(folder: Path) -> object:
+def _baseline(folder: Path) -> Any:
     """The checker of commit BASELINE as the importable package ``baseline_checker``."""
     package = folder / "baseline_checker"
     package.mkdir()
@@ -61,43 +73,70 @@ def _baseline(folder: Path) -> object:
     return importlib.import_module("baseline_checker")
 
 
-def _time(check: object, cert: Path, lib: Path, repeats: int) -> tuple[float, float, object]:
-    walls, per_entry, report = [], [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        report = check.check_certificate(cert, lib)  # type: ignore[attr-defined]
-        walls.append(time.perf_counter() - start)
-        entries = report.entries
-        per_entry.append(sum(e.seconds_exact for e in entries) / len(entries) * 1e3)
-    return statistics.median(walls), statistics.median(per_entry), report
+def _timing(values: list[float]) -> Timing:
+    return Timing(min(values), statistics.median(values), len(values))
 
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
+    threads = limit_threads(1)
     import nsverify.checker as today
 
-    started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         lib = _library(folder)
         cert = lib / "certificate.json"
         size = cert.stat().st_size / 2**20
-        base = _baseline(folder)
+        checkers = {"baseline": _baseline(folder), "today": today}
+        walls: dict[str, list[float]] = {k: [] for k in checkers}
+        per_entry: dict[str, list[float]] = {k: [] for k in checkers}
+        fastest: dict[str, list[float]] = {}
+        verdicts: dict[str, list[tuple[int, int, bool]]] = {}
         before = load()
-        old_wall, old_ms, old = _time(base, cert, lib, args.repeats)
-        new_wall, new_ms, new = _time(today, cert, lib, args.repeats)
-    agree = [(e.q, e.P, e.verified) for e in old.entries] == \
-        [(e.q, e.P, e.verified) for e in new.entries]  # type: ignore[attr-defined]
-    rows = [(f"baseline ({BASELINE}, Fraction)", f"{old_wall:.2f}", f"{old_ms:.3f}", "", ""),
-            ("today (integers over powers of two)", f"{new_wall:.2f}", f"{new_ms:.3f}",
-             ratio(old_ms, new_ms), "yes" if agree else "NO")]
-    emit("checker", f"Exact checker on the Study-2 certificate (658 entries, {size:.1f} MiB, "
-                    "one worker)", ("checker", "wall s", "exact ms/entry incl. proofs",
-                                    "speed-up", "verdicts agree"), rows,
-         [f"median of {args.repeats} runs; at the start: {before}",
-          "target: <= 1 ms per entry (exact, including the split-tree proofs)"], started)
+        for _ in range(max(args.repeats, 1)):  # alternated, so both see the same load
+            for name, check in checkers.items():
+                start = time.perf_counter()
+                report = check.check_certificate(cert, lib)
+                walls[name].append(time.perf_counter() - start)
+                entries = report.entries
+                per_entry[name].append(sum(e.seconds_exact for e in entries) / len(entries) * 1e3)
+                fastest[name] = [min(a, e.seconds_exact) for a, e in
+                                 zip(fastest.get(name, [np.inf] * len(entries)), entries,
+                                     strict=True)]
+                verdicts[name] = [(e.q, e.P, e.verified) for e in entries]
+        after = load()
+    count = len(verdicts["today"])
+    agree = verdicts["baseline"] == verdicts["today"] and all(v for *_, v in verdicts["today"])
+    ms = {k: _timing(v) for k, v in per_entry.items()}
+    best = {k: float(np.mean(v)) * 1e3 for k, v in fastest.items()}
+    wall = {k: _timing(v) for k, v in walls.items()}
+    rows = [(f"baseline ({BASELINE}, Fraction)", wall["baseline"].text(),
+             f"{best['baseline']:.3f}", ms["baseline"].text(3), "", ""),
+            ("today (integers over powers of two)", wall["today"].text(), f"{best['today']:.3f}",
+             ms["today"].text(3), ratio(best["baseline"], best["today"]),
+             "yes" if agree else "NO")]
+    met = best["today"] <= TARGET_MS
+    facts = {"ms_per_entry": f"{best['today']:.3f} ms (each entry's fastest of "
+                             f"{ms['today'].repeats} runs, averaged)",
+             "ms_per_entry_run_mean": f"{ms['today'].min:.3f} / {ms['today'].median:.3f} ms "
+                                      f"(min / median of the {ms['today'].repeats} runs' means)",
+             "wall_s": f"{wall['today'].min:.2f} s for {count} entries (whole check, reading "
+                       "included)",
+             "baseline_ms_per_entry": f"{best['baseline']:.3f} ms ({BASELINE}, Fraction)",
+             "speedup": ratio(best["baseline"], best["today"]),
+             "target": f"<= {TARGET_MS:g} ms per entry: " + ("met" if met else "NOT met"),
+             "load": f"{before} at the start, {after} at the end"}
+    emit("checker", f"Exact checker on the Study-2 certificate ({count} entries, {size:.1f} MiB, "
+                    "one process)", ("checker", "wall s (min / median)",
+                                     "exact ms/entry, fastest per entry",
+                                     "exact ms/entry, run means (min / median)", "speed-up",
+                                     "verdicts agree"), rows,
+         [f"alternated run by run; {before} at the start, {after} at the end",
+          f"target: <= {TARGET_MS:g} ms per entry (exact, including the split-tree proofs and "
+          "the float64 error bound)"],
+         facts=facts, threads=threads, repeats=args.repeats)
     return 0 if agree else 1
 
 

@@ -28,6 +28,7 @@ import math
 import time
 from dataclasses import dataclass
 from fractions import Fraction
+from operator import mul
 from typing import Any
 
 import numpy as np
@@ -66,12 +67,16 @@ class Box:
                 [(v.numerator, v.denominator) for v in self.upper])
 
 
+_REGION_KEYS = frozenset({"pattern", "witness", "K"})
+
+
 def _check_shape(region: Any, hidden: int, m: int, n: int, i: int) -> tuple[
         str, list[Ratio], list[list[Ratio]]]:
-    if not isinstance(region, dict) or set(region) != {"pattern", "witness", "K"}:
+    if not isinstance(region, dict) or region.keys() != _REGION_KEYS:
         raise Rejected(f"region {i} must have exactly the keys pattern, witness, K")
     pattern = region["pattern"]
-    if not isinstance(pattern, str) or len(pattern) != hidden or set(pattern) - {"0", "1"}:
+    # strip("01") leaves a character exactly when the string has one other than 0 and 1
+    if not isinstance(pattern, str) or len(pattern) != hidden or pattern.strip("01"):
         raise Rejected(f"region {i}: pattern must be {hidden} characters 0/1, got {pattern!r}")
     witness = _rationals(region["witness"], n, i, "witness")
     rows = region["K"]
@@ -104,7 +109,9 @@ def _check_pattern_at_witness(pre: list[Affine], witness: list[Ratio],
     den = math.lcm(*(q for _, q in witness))  # the witness is nums / den (Point.of_ratios)
     nums = [p * (den // q) for p, q in witness]
     for j, (f, bit) in enumerate(zip(pre, pattern, strict=True)):
-        total = dot(f.coeffs, nums) + f.const * den  # f at the point, times den > 0
+        if len(f.coeffs) != len(nums):
+            raise ValueError(f"neuron {j} has {len(f.coeffs)} inputs, the witness {len(nums)}")
+        total = sum(map(mul, f.coeffs, nums)) + f.const * den  # f at the point, times den
         sign = (total > 0) - (total < 0)
         if bit == "1" and sign <= 0:
             raise Rejected(f"region {pattern}: neuron {j} has pre-activation "

@@ -174,7 +174,7 @@ class ExactNetwork:
         """The output map ``[K' | b']`` on the full ``pattern``, one Affine per output: the
         sum, over the last hidden layer's active neurons, of their terms (see
         :meth:`_terms`) -- the same integers as applying the layer to the masked map."""
-        if len(pattern) != self.hidden or set(pattern) - {"0", "1"}:
+        if len(pattern) != self.hidden or pattern.strip("01"):  # a character not 0 or 1
             raise ValueError(f"{pattern!r:.80} is not a pattern of {self.hidden} bits 0/1")
         if not self.widths:
             return self._apply(0, self._state(""))

@@ -18,6 +18,7 @@ leaves' closures -- each inside its pattern's closure -- cover q.
 from __future__ import annotations
 
 import math
+from operator import neg
 from typing import Any
 
 from nsverify.checker.entries import Box, Rejected
@@ -52,7 +53,7 @@ def _row(cid: Any, bits: str, pre: list[Affine], faces: list[Row]) -> Row:
         return faces[cid]
     f = pre[cid - len(faces)]
     if bits[cid - len(faces)] == "1":  # f >= 0 is -f <= 0
-        return tuple(-c for c in f.coeffs), f.const, 1 << f.scale
+        return tuple(map(neg, f.coeffs)), f.const, 1 << f.scale
     return f.coeffs, -f.const, 1 << f.scale
 
 
