@@ -11,9 +11,9 @@ of the command).  Dask's scheduler does the scheduling; nothing here schedules.
   its data, so when a worker dies Dask can run it again anywhere.  Workers read and
   write no file, and the client writes every output, atomically, as on the local path.
 * **Warm workers.**  ``dask worker ADDRESS --preload nsverify.distributed`` imports the
-  modules the jobs run (:data:`PRELOAD`) when a worker starts; without it, the client
-  asks every worker to import them as soon as it connects (:func:`warm_up`, not waiting
-  for the answer), so they do while the client pickles the chunks.
+  modules the jobs run (:data:`PRELOAD`) when a worker starts; without it, a map first
+  asks every worker to import its function's module (:func:`warm_up`, not waiting for
+  the answer), so they do while the client pickles the chunks.
 * **Identical results.**  The per-item functions are the local path's, the items are cut
   into chunks in a fixed order, and the results are yielded in item order whatever the
   order in which chunks finish or the number of workers.
@@ -32,6 +32,7 @@ of the command).  Dask's scheduler does the scheduling; nothing here schedules.
 from __future__ import annotations
 
 import contextlib
+import gc
 import importlib
 import logging
 import pickle
@@ -71,6 +72,11 @@ def warm_up(modules: Sequence[str] = PRELOAD) -> int:
 def dask_setup(worker: Any) -> None:
     """``dask worker --preload nsverify.distributed``: load :data:`PRELOAD` at start-up."""
     warm_up()
+
+
+async def _warm_up_soon(modules: Sequence[str]) -> int:
+    """:func:`warm_up` in the form ``Client.run(..., wait=False)`` takes (a coroutine)."""
+    return warm_up(modules)
 
 
 def parse_address(address: str) -> tuple[str, int | None]:
@@ -114,8 +120,6 @@ def connect(address: str) -> Iterator[Any]:
         raise ResourceError(f"cannot reach the Dask scheduler at {address}: {exc}",
                             hint="check the address, and that `dask scheduler` runs there "
                                  "and its port is open.") from None
-    with contextlib.suppress(Exception):  # workers import while the client prepares
-        client.run(warm_up, wait=False)
     try:
         yield client
     finally:
@@ -155,8 +159,28 @@ def _local_cluster(factory: Any, count: int) -> tuple[Any, Any]:
 
 def _apply(function: Callable[[T], R], chunk: Sequence[T] | bytes) -> list[R]:
     """One task: the local path's function over a chunk of items (pickled by the client)."""
-    items = pickle.loads(chunk) if isinstance(chunk, bytes) else chunk
-    return [function(item) for item in items]
+    if isinstance(chunk, bytes):
+        # Unpickling a chunk makes ~10^5 objects, all alive: with the collector on, each
+        # quarter more of them triggers a full collection of the worker's heap (3-4x
+        # the unpickling itself).  Nothing is garbage yet, so nothing is lost by pausing.
+        enabled = gc.isenabled()
+        gc.disable()
+        try:
+            chunk = pickle.loads(chunk)
+        finally:
+            if enabled:
+                gc.enable()
+    return [function(item) for item in chunk]
+
+
+def _packed(part: Sequence[T]) -> Sequence[T] | bytes:
+    """A chunk pickled once by the C pickler: Dask then moves opaque bytes, instead of
+    walking (and the scheduler unpickling) every object of every job; items the standard
+    pickler cannot take (a lambda, a local class) are left to Dask's own serialisation."""
+    try:
+        return pickle.dumps(list(part), protocol=5)
+    except (pickle.PicklingError, AttributeError, TypeError):
+        return part
 
 
 def _chunks(items: Sequence[T], size: int) -> list[Sequence[T]]:
@@ -170,11 +194,13 @@ def _workers(client: Any) -> int:
         return 0
 
 
-def _result(future: Any, address: str) -> Any:
+def _results(client: Any, futures: list[Any], address: str) -> list[Any]:
+    """The results of finished futures, in one request, each straight from the worker
+    that holds it (not relayed by the scheduler)."""
     from distributed import KilledWorker
 
     try:
-        return future.result()
+        return list(client.gather(futures, direct=True))
     except KilledWorker as exc:
         raise ResourceError(f"a task killed every Dask worker that ran it ({address}): {exc}",
                             hint="the workers may be short of memory; see their logs.") from None
@@ -207,22 +233,30 @@ def dask_map(client: Any, address: str, function: Callable[[T], R], items: Seque
     items complete, in any order."""
     if not items:
         return
-    size = chunk or max(1, len(items) // (8 * max(_workers(client), 1)))
+    workers = max(_workers(client), 1)
+    size = chunk or max(1, len(items) // (8 * workers))
     parts = _chunks(items, size)
     tag = uuid.uuid4().hex[:12]
-    # each chunk pickled once by the C pickler: Dask then moves opaque bytes, instead of
-    # walking (and the scheduler unpickling) every object of every job
-    futures = [client.submit(_apply, function, pickle.dumps(list(part), protocol=5),
-                             key=f"nsverify-{tag}-{i}", pure=False)
-               for i, part in enumerate(parts)]
+    with contextlib.suppress(Exception):  # the workers import it while the client packs
+        client.run(_warm_up_soon, [function.__module__], wait=False)
+    futures: list[Any] = []
+    for start, stop in ((0, 2 * workers), (2 * workers, len(parts))):  # the first chunks
+        batch = range(start, min(stop, len(parts)))  # go out before the rest are pickled
+        if batch:
+            futures += client.map(_apply, [function] * len(batch),
+                                  [_packed(parts[i]) for i in batch],
+                                  key=[f"nsverify-{tag}-{i}" for i in batch], pure=False)
     index = {f.key: i for i, f in enumerate(futures)}
     ready: dict[int, list[R]] = {}
     pending, idle, position = set(futures), [time.monotonic()], 0
     try:
         while position < len(parts):
-            for future in _wait_some(client, pending, address, idle) if pending else ():
-                pending.discard(future)
-                ready[index[future.key]] = _result(future, address)
+            done = sorted(_wait_some(client, pending, address, idle) if pending else (),
+                          key=lambda f: index[f.key])
+            pending.difference_update(done)
+            results = _results(client, done, address) if done else []
+            for future, result in zip(done, results, strict=True):
+                ready[index[future.key]] = result
                 if progress is not None:
                     progress(len(parts[index[future.key]]))
             while position in ready:
