@@ -20,7 +20,8 @@ MEASURED = re.compile(r"\b\d+(?:[.,]\d+)?(?:-\d+(?:\.\d+)?)? ?(?:s|ms|µs|min|mi
                       r"seconds?|hours?|h|%|x|×)(?![\w(]| ?\d)"
                       r"|\[0\.\d{2,}, [01]\.\d{2,}\]|\bhalf the time\b")
 #: Numbers with those shapes that are settings, not measurements.
-SETTINGS = ("for 30 s", "45 minutes", "45-minute", "99%", "(10%)", "goal: at most 10 s", "at least 3x")
+SETTINGS = ("for 30 s", "45 minutes", "45-minute", "99%", "(10%)", "goal: at most 10 s",
+            "at least 3x")
 
 
 def _unmarked(text: str) -> str:
