@@ -63,13 +63,12 @@ def initial_warnings(task: Task) -> list[str]:
     >>> initial_warnings(load_task(default_specs_dir() / "dubins.toml"))
     []
     """
+    from nsverify.planning.dp import coreachable
     from nsverify.planning.product import task_dfa
 
     dfa = task_dfa(task)
     delta = np.asarray(dfa.delta, dtype=np.int64)
-    live = np.isin(np.arange(dfa.n_states), list(dfa.accepting))
-    for _ in range(dfa.n_states):
-        live = live | live[delta].any(axis=1)
+    live = coreachable(delta, dfa.accepting)
     starts = delta[dfa.initial, task.labelling.cell_letter[task.x0]]
     hit = [int(q) for q, s in zip(task.x0.tolist(), starts.tolist(), strict=True)
            if not live[s]]

@@ -204,11 +204,11 @@ def _met_avoided(task: Task, traj: np.ndarray) -> np.ndarray:
     cannot accept at a step where the run was in a region of a proposition the formula
     avoids (one that occurs only negated): the run met an obstacle while the formula
     forbade it (``G[1,H] !obs`` does not forbid it at step 0)."""
+    from nsverify.planning.dp import coreachable
+
     truth = compile_dfa(task.formula)
     delta = np.asarray(truth.delta, dtype=np.int64)
-    live = np.isin(np.arange(truth.n_states), list(truth.accepting))
-    for _ in range(truth.n_states):
-        live = live | live[delta].any(axis=1)
+    live = coreachable(delta, truth.accepting)
     polarity = dict(task.labelling.polarity)
     bits = sum(1 << i for i, name in enumerate(truth.propositions)
                if polarity.get(name) == "negative")
