@@ -12,6 +12,10 @@ this machine (commands alternated run by run, min / median of --repeats runs):
   cluster; the trusted checker's confirmation of the certificate always runs here, on
   ``--workers`` local processes);
 * ``abstract`` of the Table I Dubins grid (4096 cells x 900 partitions), the same two ways;
+* what shipping costs: check-certificate's jobs through a ``dask_map`` whose function
+  does nothing (the client pickles them, Dask moves them, the workers unpickle them --
+  all of which the local pool's forked workers, inheriting the jobs, never do), and the
+  client's pickling alone in ms per entry;
 * the scheduler's own overhead: no-op tasks of one item through ``dask_map`` (ms per
   task), against the local pool's;
 * ``--scheduler local:2`` pays the start of a LocalCluster on top: measured on its own
@@ -34,7 +38,7 @@ import sys
 import tempfile
 import time
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -174,6 +178,49 @@ def _task_overheads(address: str, tasks: int) -> tuple[float, float]:
     return dask_ms, local_ms
 
 
+class _Captured(Exception):
+    """Raised by :func:`_check_jobs`'s mapper once it holds the checker's jobs."""
+
+
+def _check_jobs(certificate: Path, library: Path) -> tuple[object, list[object]]:
+    """The trusted checker's per-entry function and jobs for ``certificate``, as its
+    parallel map receives them (nothing checked)."""
+    from nsverify.checker import check_certificate
+
+    held: list[tuple[object, list[object]]] = []
+
+    def mapper(function: object, jobs: list[object]) -> list[object]:
+        held.append((function, jobs))
+        raise _Captured
+
+    with suppress(_Captured):
+        check_certificate(str(certificate), str(library), None, False, mapper)
+    return held[0]
+
+
+def _skip(job: object) -> None:
+    return None
+
+
+def _transport(address: str, certificate: Path, library: Path,
+               repeats: int) -> tuple[float, Timing]:
+    """What shipping the check's jobs costs on their own: ms per entry for the client to
+    pickle them (as ``dask_map`` does), and seconds of a ``dask_map`` over them whose
+    function does nothing (pickling, the scheduler, the workers' unpickling)."""
+    import pickle
+
+    from nsverify.distributed import connect, dask_map
+
+    _, jobs = _check_jobs(certificate, library)
+    begin = time.perf_counter()
+    pickle.dumps(jobs, protocol=5)
+    pickle_ms = (time.perf_counter() - begin) / len(jobs) * 1e3
+    with connect(address) as client:
+        list(dask_map(client, address, _skip, jobs))  # warm up
+        return pickle_ms, harness.timed(lambda: list(dask_map(client, address, _skip, jobs)),
+                                        repeats)[0]
+
+
 _CLIENT = """
 import time
 start = time.perf_counter()
@@ -273,6 +320,7 @@ def main() -> int:
                                  address], dask_npz)}, args.repeats, cache)
             same_npz = _same_npz(local_npz, dask_npz)
             dask_ms, local_ms = _task_overheads(address, 100 if args.quick else 400)
+            pickle_ms, shipped = _transport(address, cert, certified, args.repeats)
             client = _client_start(address, args.repeats, cache)
         startup = _local_startup(args.repeats)
         local2 = _compare({"local:2": (["check-certificate", str(cert), "--library",
@@ -296,6 +344,10 @@ def main() -> int:
                  f"{dask_ms:.2f} ms per task", "", ""])
     rows.append(["scheduler overhead, no-op tasks", "local pool, chunks of 1",
                  f"{local_ms:.3f} ms per task", "", ""])
+    rows.append([f"check-certificate's {entries} jobs shipped, nothing checked",
+                 "Dask dask_map of a no-op over them", shipped.text(), "", ""])
+    rows.append([f"check-certificate's {entries} jobs pickled by the client", "pickle.dumps",
+                 f"{pickle_ms:.3f} ms per entry", "", ""])
     rows.append(["Dask client start (import, connect)", "--scheduler (running cluster)",
                  client.text(), "", ""])
     rows.append(["local:2 cluster start and stop", "connect('local:2')", startup.text(), "", ""])
@@ -313,6 +365,9 @@ def main() -> int:
                                f"{models['--workers 2'].min:.2f} s locally)",
              "per_task_ms": f"{dask_ms:.2f} ms per no-op task on the running cluster "
                             f"(local pool {local_ms:.3f} ms)",
+             "shipping_s": f"{shipped.min:.2f} s to ship the {entries} entries' jobs to the "
+                           f"workers through a no-op (client pickling {pickle_ms:.2f} ms per "
+                           "entry)",
              "client_start_s": f"{client.min:.2f} s to import Dask's client and connect "
                                f"(median {client.median:.2f} s), in every --scheduler run",
              "check_certificate_ratio_without_client_start": harness.ratio(

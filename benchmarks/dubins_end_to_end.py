@@ -8,13 +8,18 @@ figures to ``docs/figures/`` and print (and write) its three numbers.
 Writes ``docs/figures/dubins_simulation.png`` (closed-loop runs), ``dubins_values.png``
 (V̂_0 per cell and heading slice) and ``benchmarks/results/dubins_end_to_end.md``; the
 demo's own folder (library, certificate, signed plan, report) is kept under ``--out``.
+Each timed run is a new ``python -m nsverify demo`` process on this checkout's code, with
+an empty cache (``NSVERIFY_CACHE_DIR``) of its own: what a first run after a fresh
+install costs, imports included.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
+import subprocess
 import sys
 import tempfile
 from pathlib import Path
@@ -23,7 +28,6 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.harness import Timing, emit, timed  # noqa: E402
-from nsverify.cli import main  # noqa: E402
 
 FIGURES = {"trajectories.png": "dubins_simulation.png", "values.png": "dubins_values.png"}
 
@@ -39,11 +43,20 @@ def _interval(path: Path) -> str:
             f"{ceil_text(max(r['sound_upper'] for r in rows), 4)}]")
 
 
+def _demo(folder: Path, train: bool) -> int:
+    """One ``nsverify demo`` as a fresh process with an empty cache of its own, as a
+    first run after a fresh install meets it (import time included)."""
+    env = {**os.environ, "NSVERIFY_CACHE_DIR": str(folder.with_name(f"{folder.name}.cache")),
+           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    argv = [sys.executable, "-m", "nsverify", "demo", "--out", str(folder),
+            *(["--train"] if train else [])]
+    return subprocess.run(argv, env=env, stdout=subprocess.DEVNULL, check=False).returncode
+
+
 def run(out: Path, train: bool, repeats: int) -> int:
     folders = [out.with_name(f"{out.name}-{i}") for i in range(repeats)]
-    argv = [["demo", "--out", str(f), *(["--train"] if train else [])] for f in folders]
-    runs, codes = iter(argv), []
-    timing, _ = timed(lambda: codes.append(main(next(runs))), repeats)
+    runs, codes = iter(folders), []
+    timing, _ = timed(lambda: codes.append(_demo(next(runs), train)), repeats)
     if any(codes):
         print(f"nsverify demo exited {codes}; figures not copied", file=sys.stderr)
         return max(codes)
@@ -57,7 +70,9 @@ def run(out: Path, train: bool, repeats: int) -> int:
          [f"figures copied to {target} from the last run", f"the demo's folders: "
           f"{', '.join(str(f) for f in folders)} (report.md)",
           "threads: the demo's own (check-library, check-certificate and verify-plan "
-          "--workers 2); every run in a new folder"], facts=facts, repeats=repeats,
+          "--workers 2); every run a new process (python -m nsverify demo, import "
+          "included) with a new folder and an empty NSVERIFY_CACHE_DIR"],
+         facts=facts, repeats=repeats,
          threads="the demo's own: --workers 2 for check-library, check-certificate and "
                  "verify-plan; numpy/torch defaults (2 CPUs)")
     return 0

@@ -8,8 +8,11 @@ of the command).  Dask's scheduler does the scheduling; nothing here schedules.
   is pickled once, by the standard C pickler, into the bytes its task carries: Dask moves
   opaque bytes instead of serialising (and the scheduler deserialising) every object of
   every job.  Nothing is shared between chunks, so nothing is scattered; a task carries
-  its data, so when a worker dies Dask can run it again anywhere.  Workers read and
+  its data, so when a worker dies Dask can run it again anywhere (Dask's warning about
+  large graphs, which this design provokes on purpose, is not shown).  Workers read and
   write no file, and the client writes every output, atomically, as on the local path.
+  The cost: every item is pickled by the client and unpickled by a worker, which the
+  local pool (whose forked workers inherit the items) never pays.
 * **Warm workers.**  ``dask worker ADDRESS --preload nsverify.distributed`` imports the
   modules the jobs run (:data:`PRELOAD`) when a worker starts; without it, a map first
   asks every worker to import its function's module (:func:`warm_up`, not waiting for
@@ -38,6 +41,7 @@ import logging
 import pickle
 import time
 import uuid
+import warnings
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any, TypeVar
 
@@ -243,9 +247,11 @@ def dask_map(client: Any, address: str, function: Callable[[T], R], items: Seque
     for start, stop in ((0, 2 * workers), (2 * workers, len(parts))):  # the first chunks
         batch = range(start, min(stop, len(parts)))  # go out before the rest are pickled
         if batch:
-            futures += client.map(_apply, [function] * len(batch),
-                                  [_packed(parts[i]) for i in batch],
-                                  key=[f"nsverify-{tag}-{i}" for i in batch], pure=False)
+            with warnings.catch_warnings():  # the data travels with its tasks on purpose
+                warnings.filterwarnings("ignore", "Sending large graph", UserWarning)
+                futures += client.map(_apply, [function] * len(batch),
+                                      [_packed(parts[i]) for i in batch],
+                                      key=[f"nsverify-{tag}-{i}" for i in batch], pure=False)
     index = {f.key: i for i, f in enumerate(futures)}
     ready: dict[int, list[R]] = {}
     pending, idle, position = set(futures), [time.monotonic()], 0
