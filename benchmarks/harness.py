@@ -200,12 +200,15 @@ def emit(name: str, title: str, columns: Sequence[str], rows: Sequence[Sequence[
     lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
     lines += ["", *[f"* {note}" for note in notes]]
     path = RESULTS / f"{name}.md"
-    write_atomic(path, "\n".join(lines) + "\n")
     record = {"name": name, "title": title, "provenance": prov, "columns": list(columns),
               "rows": [[str(c) for c in row] for row in rows], "notes": list(notes),
               "facts": dict(facts or {})}
+    # Two files, each written atomically: the record README quotes first, the page after;
+    # a run stopped between them leaves a page whose provenance differs from its record,
+    # which tests/test_readme_results.py reports.
     write_atomic(RESULTS / f"{name}.json", json.dumps(record, indent=1, ensure_ascii=False)
                  + "\n")
+    write_atomic(path, "\n".join(lines) + "\n")
     print(f"written to {path} and {name}.json")
     return path
 

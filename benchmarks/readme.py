@@ -49,7 +49,11 @@ def record(name: str, results: Path = RESULTS) -> dict[str, object] | str:
         data = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         return f"{name}.json cannot be read ({exc}); run the benchmark"
-    prov = data.get("provenance", {}) if isinstance(data, dict) else {}
+    if not isinstance(data, dict) or not isinstance(data.get("facts", {}), dict):
+        return f"{name}.json is not a results record (an object whose facts are an object)"
+    prov = data.get("provenance", {})
+    if not isinstance(prov, dict):
+        return f"{name}.json: its provenance is not an object"
     missing = [k for k in PROVENANCE if not isinstance(prov.get(k), str) or
                not prov[k].strip()]
     if missing:

@@ -65,6 +65,9 @@ def test_every_results_file_carries_its_provenance() -> None:
         assert record.exists(), f"{table.name} has no {record.name} (provenance)"
         prov = json.loads(record.read_text())["provenance"]
         assert all(str(prov.get(k, "")).strip() for k in PROVENANCE), (record.name, prov)
+        page = table.read_text()  # the page is the record's (not torn by a stopped run)
+        assert f"* commit: {prov['commit']}\n" in page, f"{table.name}: not {record.name}'s run"
+        assert f"* date: {prov['date']}\n" in page, f"{table.name}: not {record.name}'s run"
         if table.stem in quoted:  # README's figures come from committed code
             assert "uncommitted" not in prov["commit"], f"{record.name}: uncommitted code"
 
@@ -95,3 +98,10 @@ def test_provenance_must_be_complete(tmp_path: Path) -> None:
         {"provenance": {"commit": "abc"}, "facts": {"speed": "1 s"}}))
     (figure,) = figures("<!-- results bench.speed -->1 s<!-- /results -->", tmp_path)
     assert figure.problem and "load_before" in figure.problem
+
+
+@pytest.mark.parametrize("content", ['[1, 2]', '{"facts": [1]}', '{"provenance": "x"}'])
+def test_a_malformed_record_is_reported_not_raised(tmp_path: Path, content: str) -> None:
+    (tmp_path / "bench.json").write_text(content)
+    (figure,) = figures("<!-- results bench.speed -->1 s<!-- /results -->", tmp_path)
+    assert figure.problem and "bench.json" in figure.problem and figure.measured is None
