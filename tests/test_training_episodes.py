@@ -9,7 +9,6 @@ at every state.  Inputs near 0.5-2 move the state out of q within a step or two:
 
 from __future__ import annotations
 
-from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 
@@ -49,14 +48,7 @@ STEPS = 5
 ROLLOUT = TrainingConfig(steps=STEPS, episode="rollout")
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> Iterator[None]:
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def _transitions(config: TrainingConfig, episodes: int, networks: int = 3) -> np.ndarray:

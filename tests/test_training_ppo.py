@@ -46,15 +46,7 @@ THRESHOLD = 0.15  # mean |NN(x) - u*| over the cell, for every network (start: ~
 HELD_OUT = np.linspace(0.005, 0.995, 101)[:, None]
 
 
-@pytest.fixture(autouse=True)
-def _one_thread() -> object:
-    """As nsverify.training.formal runs torch: tiny batched ops gain nothing from threads."""
-    import torch
-
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def _errors(networks: int = 8, episodes: int = 800, seed: int = 0) -> np.ndarray:
