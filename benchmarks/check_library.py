@@ -43,7 +43,7 @@ COUNT, SEED = 658, 3
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))
 
-from harness import Timing, emit, limit_threads, load, ratio, timed  # noqa: E402
+from harness import Timing, emit, goal, limit_threads, load, ratio, timed  # noqa: E402
 
 
 def _env(code: Path, cache: Path) -> dict[str, str]:
@@ -149,7 +149,8 @@ def main() -> int:
              "stage_certify_ms": f"{per_ms['certify']:.2f} ms",
              "stage_proof_ms": f"{per_ms['proof']:.2f} ms",
              "stage_checker_ms": f"{per_ms['checker']:.2f} ms",
-             "target": "<= 10 s wall on 2 cores: " + ("met" if today.min <= 10 else "NOT met"),
+             "goal": goal(f"check-library --project, {COUNT} random 1x6 networks, 2 workers",
+                          today.median, 10, "s"),
              "outputs": "identical to the baseline's" if same else "DIFFERENT",
              "load": f"{before} at the start, {after} at the end"}
     if len(timing) > 1:

@@ -13,7 +13,8 @@ figure the target is stated for, two ways: the mean over the entries of each ent
 fastest of the runs (what the code costs; a millisecond-long entry that another process
 preempted in one run is not charged for it), and each run's mean (min / median over the
 runs; on a shared machine it moves with the load).  "wall" is the whole
-``check_certificate`` call (reading and hashing the files included).
+``check_certificate`` call (reading and hashing the files included).  The goal (at most
+1 ms per entry) is judged on the more demanding of the two: the median of the runs' means.
 
 Run:  python benchmarks/checker.py [--repeats 3]
 """
@@ -38,7 +39,7 @@ BASELINE = "dc16fc2"
 TARGET_MS = 1.0
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
-from harness import Timing, emit, limit_threads, load, ratio  # noqa: E402
+from harness import Timing, emit, goal, limit_threads, load, ratio  # noqa: E402
 
 
 def _library(folder: Path) -> Path:
@@ -117,7 +118,6 @@ def main() -> int:
             ("today (integers over powers of two)", wall["today"].text(), f"{best['today']:.3f}",
              ms["today"].text(3), ratio(best["baseline"], best["today"]),
              "yes" if agree else "NO")]
-    met = best["today"] <= TARGET_MS
     facts = {"ms_per_entry": f"{best['today']:.3f} ms (each entry's fastest of "
                              f"{ms['today'].repeats} runs, averaged)",
              "ms_per_entry_run_mean": f"{ms['today'].min:.3f} / {ms['today'].median:.3f} ms "
@@ -126,7 +126,8 @@ def main() -> int:
                        "included)",
              "baseline_ms_per_entry": f"{best['baseline']:.3f} ms ({BASELINE}, Fraction)",
              "speedup": ratio(best["baseline"], best["today"]),
-             "target": f"<= {TARGET_MS:g} ms per entry: " + ("met" if met else "NOT met"),
+             "goal": goal(f"exact checker, {count} entries, one process", ms["today"].median,
+                          TARGET_MS, "ms per entry", "median of the runs' means"),
              "load": f"{before} at the start, {after} at the end"}
     emit("checker", f"Exact checker on the Study-2 certificate ({count} entries, {size:.1f} MiB, "
                     "one process)", ("checker", "wall s (min / median)",

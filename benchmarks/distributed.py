@@ -376,6 +376,14 @@ def main() -> int:
                                 f"(median {startup.median:.2f} s)",
              "cluster_start_s": f"{started:.1f} s for `dask scheduler` + `dask worker` "
                                 "(--preload nsverify.distributed) to register 2 workers",
+             "goal_check_certificate": harness.goal(
+                 f"check-certificate --scheduler, {entries} entries, over --workers 2",
+                 checks["--scheduler"].median / checks["--workers 2"].median, 1.15, "x",
+                 "ratio of medians"),
+             "goal_check_library": harness.goal(
+                 f"check-library --project --scheduler, {count} networks, over --workers 2",
+                 libs["--scheduler"].median / libs["--workers 2"].median, 1.15, "x",
+                 "ratio of medians"),
              "outputs": "identical" if same_lib and same_npz else "DIFFERENT",
              "load": f"{before} at the start, {after} at the end"}
     per_network = libs["--workers 2"].min * 2 / count

@@ -27,7 +27,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.harness import Timing, emit, timed  # noqa: E402
+from benchmarks.harness import Timing, emit, goal, timed  # noqa: E402
 
 FIGURES = {"trajectories.png": "dubins_simulation.png", "values.png": "dubins_values.png"}
 
@@ -111,6 +111,8 @@ def _figures(out: Path, train: bool, timing: Timing) -> tuple[list[list[str]], d
         f"Clopper-Pearson [{low:.4f}, {high:.4f}] | estimated on the true kernel |"])
     facts = {"demo_time": f"{timing.median:.0f} s (median of {timing.repeats} runs; min "
                           f"{timing.min:.0f} s)",
+             "goal": goal("nsverify demo, a fresh process with an empty cache, 2 cores",
+                          timing.median, 90, "s"),
              "three_numbers": table, "value_min": f"{sim['value_min']:.4f}",
              "simulated": f"{sim['rate']:.3f} [{low:.3f}, {high:.3f}]",
              "robot_interval": robot_interval, "robot_simulated": robot_rate}

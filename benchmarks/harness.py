@@ -164,6 +164,23 @@ def command() -> str:
     return shlex.join(["python", shown, *sys.argv[1:]])
 
 
+def goal(what: str, measured: float, limit: float, unit: str, how: str = "median") -> str:
+    """A performance goal's verdict, as results facts named ``goal...`` carry it and
+    ``run_all`` summarises them: met when ``measured <= limit``.
+
+    >>> goal("nsverify demo", 67.2, 90, "s")
+    'nsverify demo: at most 90 s; measured 67.2 s (median): met'
+    """
+    verdict = "met" if measured <= limit else "MISSED"
+    return f"{what}: at most {limit:g} {unit}; measured {_figure(measured)} {unit} ({how}): " \
+        f"{verdict}"
+
+
+def _figure(value: float) -> str:
+    """Three significant figures, without exponent, for goal verdicts."""
+    return f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+
+
 def ratio(num: float | None, den: float | None, digits: int = 2) -> str:
     """``num / den`` with enough digits that a small ratio is never shown as 0.00."""
     if num is None or den is None or den <= 0:

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import importlib.util
+import json
 import os
 import subprocess
 import sys
@@ -72,6 +73,28 @@ def missing_peers(part: Part) -> list[str]:
     return out
 
 
+def goal_table(results: Path = ROOT / "benchmarks" / "results") -> str:
+    """Every performance goal the results files state (facts named ``goal...``, written
+    by :func:`harness.goal`), with the commit and date of the run that measured it.
+
+    A file that cannot be read is named in the table rather than skipped.
+    """
+    lines = ["| goal | verdict | results file | commit | date |", "|---|---|---|---|---|"]
+    for path in sorted(results.glob("*.json")):
+        try:
+            data = json.loads(path.read_text())
+            facts, prov = dict(data.get("facts", {})), dict(data["provenance"])
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            lines.append(f"| - | unreadable: {exc} | {path.name} | - | - |")
+            continue
+        for key, text in sorted(facts.items()):
+            if key.startswith("goal") and isinstance(text, str):
+                what, _, verdict = text.partition(": at most ")
+                lines.append(f"| {what} | at most {verdict} | {path.name} | "
+                             f"{prov.get('commit', '?')} | {prov.get('date', '?')} |")
+    return "\n".join(lines)
+
+
 def run(part: Part) -> tuple[int, float]:
     """Run one part in its own process; its exit status and wall time."""
     script, *args = part.argv
@@ -123,10 +146,13 @@ def _run_parts(parts: list[Part], whole: bool) -> int:
             progress.advance(bar)
     note = (f"total {total / 60:.1f} min (budget {BUDGET_S // 60} min: "
             f"{'met' if total <= BUDGET_S else 'MISSED'})")
+    goals = goal_table()
     if whole:  # a partial run is not a record of the whole; written before README reads it
         emit("run_all", "All benchmarks, one after the other",
-             ["part", "command", "exit", "seconds", "missing peers"], rows, [note],
-             facts={"total": f"{total / 60:.0f} min"}, repeats=1)
+             ["part", "command", "exit", "seconds", "missing peers"], rows,
+             [note, "performance goals, from the results files' facts named goal...:", goals],
+             facts={"total": f"{total / 60:.0f} min ({note})", "goals": goals}, repeats=1)
+    print(goals)
     print(note)
     readme = subprocess.run([sys.executable, "-m", "benchmarks.readme"], cwd=ROOT,
                             check=False).returncode

@@ -61,7 +61,7 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import Timing, emit, limit_threads, load, timed
+from harness import Timing, emit, goal, limit_threads, load, timed
 
 from nsverify.spec import Task, load_task
 from nsverify.training import formal, ppo
@@ -566,6 +566,8 @@ def _case_256(args: argparse.Namespace, folder: Path,
                         f"--workers {args.workers} on specs/dubins.toml with 8 x 8 x 4 cells and "
                         f"one controller partition (256 networks, {_setting(task.training)}), "
                         "end to end in a fresh process")
+    facts["goal"] = goal("train --pairs all, 256 networks (8 x 8 x 4 cells), 2 workers",
+                         t.median, 30, "s")
     run = cli_train(paper, "all", args.workers, folder / "lib884p")
     config = load_task(paper).training
     rows.append(["256 networks: the same, paper setting", f"{run.certified}/{run.trained} "

@@ -105,3 +105,20 @@ def test_a_malformed_record_is_reported_not_raised(tmp_path: Path, content: str)
     (tmp_path / "bench.json").write_text(content)
     (figure,) = figures("<!-- results bench.speed -->1 s<!-- /results -->", tmp_path)
     assert figure.problem and "bench.json" in figure.problem and figure.measured is None
+
+
+def test_the_goal_table_lists_every_stated_goal_with_its_run(tmp_path: Path) -> None:
+    from benchmarks.harness import goal
+    from benchmarks.run_all import goal_table
+
+    prov = {k: f"{k}-value" for k in PROVENANCE}
+    (tmp_path / "a.json").write_text(json.dumps({"provenance": prov, "facts": {
+        "goal": goal("the demo", 91.0, 90, "s"), "goal_b": goal("the check", 0.5, 1, "ms"),
+        "speed": "not a goal"}}))
+    (tmp_path / "b.json").write_text("{not json")
+    table = goal_table(tmp_path)
+    rows = table.splitlines()[2:]
+    assert rows[0] == ("| the demo | at most 90 s; measured 91 s (median): MISSED | a.json | "
+                       "commit-value | date-value |")
+    assert rows[1].startswith("| the check | at most 1 ms; measured 0.5 ms (median): met |")
+    assert "unreadable" in rows[2] and "b.json" in rows[2] and len(rows) == 3
