@@ -1,5 +1,5 @@
-"""Study 1 (issue 12): imitation-learned networks vs the neurosymbolic planner on the
-Dubins reach-avoid workspace (specs/dubins.toml, "F[0,40] goal & G[0,40] !obs").
+"""Study 1 (issues 12 and 22): imitation-learned networks vs the neurosymbolic planner on
+the Dubins reach-avoid workspace (specs/dubins.toml, "F[0,40] goal & G[0,40] !obs").
 
 1. Expert data: ``nsverify expert``'s controller (DP on the state grid refined 2 x 2 x 1,
    ties broken by least energy), 400 runs from uniform points of X0 on the true kernel;
@@ -8,18 +8,26 @@ Dubins reach-avoid workspace (specs/dubins.toml, "F[0,40] goal & G[0,40] !obs").
 3. Falsification (nominal model, so each counterexample is concrete): random restarts
    plus a (1+1)-ES local search over X0 for states whose run enters an obstacle or
    leaves X, at most ``--budget`` seconds per network (up to 8 X0 cells with one).
-4. The neurosymbolic planner, twice: ``train --pairs used`` (Alg. 4 over the full Σ̂) and
-   ``plan``; and ``train --pairs used --imitation NET(2x64) --nearest 25`` (Alg. 4 over
-   the Alg. 6 rows), ``abstract --imitation --nearest 25``, ``plan --model``.  Both plan
-   over the verified networks and run with the runtime of Alg. 5 (``ComposedPlanner``
-   with runtime transfer for any pair the plan selects that the library lacks).
-5. From the falsifying states: 100 noisy runs each for the planner and for the network,
-   empirical satisfaction with 95% Clopper-Pearson intervals, V̂_0 of the plan at those
-   cells, and a figure (planner above, imitation network below, per architecture).
+4. The neurosymbolic planner: ``train --pairs used`` (Alg. 4 over the full Σ̂) and
+   ``plan``; and for each I of ``--nearest`` (default 25, the paper's):
+   ``train --pairs used --imitation NET(2x64) --nearest I`` (Alg. 4 over the Alg. 6
+   rows), ``abstract --imitation --nearest I``, ``plan --model``.  All plan over the
+   verified networks and run with the runtime of Alg. 5 (``ComposedPlanner`` with
+   runtime transfer for any pair the plan selects that the library lacks).
+5. From the falsifying states: 100 noisy runs each (true kernel, the same states and
+   seed for every controller) for the planner, the network and the expert, empirical
+   satisfaction with 95% Clopper-Pearson intervals, V̂_0 of the plan at those cells, and
+   a figure (planner above, imitation network below, per architecture).
+6. Issue 22 (why Alg. 6 does worse from those states): for I in ``--nearest`` and
+   I = M = 240 (the full Σ̂), the DP over the rows alone (no library): V̂_0 at the
+   falsifying cells, 100 runs of its policy with each partition's centre controller
+   u = ct(P) [x; 1] (what Σ̂ assumes; no training), and at how many of those cells the
+   full Σ̂'s first choice Γ̂_0 is among the I partitions the 2x64 network selects.
 
-Writes benchmarks/results/study1.md and benchmarks/results/study1.png.
+Writes benchmarks/results/study1.md/.json/.png and study1_nearest.md/.json.
 
-Run:  python benchmarks/study1.py [--budget 60] [--workers 2] [--quick]
+Run:  python benchmarks/study1.py [--budget 60] [--workers 2] [--nearest 25,50,100]
+      [--quick]
 """
 
 from __future__ import annotations
@@ -28,20 +36,28 @@ import argparse
 import sys
 import tempfile
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
 from harness import RESULTS, emit
 
+from nsverify.abstraction import build_mdp
+from nsverify.abstraction.datadriven import nearest_partitions
 from nsverify.artifacts import load_public_key
 from nsverify.cli import main as cli
-from nsverify.nn import load_library
+from nsverify.geometry import StateGrid, kappa
+from nsverify.nn import ReluNetwork, load_library
 from nsverify.nn.onnx_io import export_onnx
+from nsverify.planning import dp_plan, label_successors, task_dfa
+from nsverify.planning.dp import DPResult
 from nsverify.planning.falsify import (
     FalsifyOptions,
     NetworkController,
+    Runs,
     falsify,
     rollouts,
     x0_sampler,
@@ -51,7 +67,8 @@ from nsverify.planning.runtime import ComposedPlanner
 from nsverify.planning.simulate import clopper_pearson
 from nsverify.report.study import Panel, plot_panels
 from nsverify.spec import load_task
-from nsverify.training.expert import expert_policy, expert_runs
+from nsverify.spec.model import Task
+from nsverify.training.expert import Expert, ExpertRuns, expert_policy, expert_runs
 from nsverify.training.imitation import ImitationOptions, imitate
 from nsverify.training.trajectories import save_trajectories
 from nsverify.training.transfer import RuntimeTransfer
@@ -61,26 +78,90 @@ SPEC = ROOT / "specs" / "dubins.toml"
 ARCHS = ((10, 10), (64, 64), (128, 128, 128))
 SAFETY = "G[0,40] !obs"
 REPEATS = 100
+SEED = 11  # the noise of every controller's runs from the falsifying states
 
 
-def _rate(success: np.ndarray) -> str:
-    wins, total = int(success.sum()), len(success)
-    if not total:
+@dataclass(frozen=True, eq=False)
+class ExpertController:
+    """The expert (:mod:`nsverify.training.expert`) as a closed-loop controller."""
+
+    expert: Expert
+
+    def _cells(self, x: np.ndarray) -> np.ndarray:
+        return self.expert.task.state_grid.abs(x)  # type: ignore[no-any-return]
+
+    def start(self, x: np.ndarray) -> np.ndarray:
+        return self.expert.succ[self.expert.initial, self._cells(x)]  # type: ignore[no-any-return]
+
+    def control(self, x: np.ndarray, s: np.ndarray, k: int) -> np.ndarray:
+        return self.expert.inputs(x, self._cells(x), s, k)
+
+    def advance(self, s: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+        return self.expert.succ[s, self._cells(x_next)]  # type: ignore[no-any-return]
+
+    def accepting(self, s: np.ndarray) -> np.ndarray:
+        return self.expert.accepting[s]  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True, eq=False)
+class CentrePlanner:
+    """Γ̂ of a DP over Σ̂'s rows alone, applying each selected partition's centre
+    controller u = ct(P) [x; 1] (what Σ̂ assumes) instead of a trained network: no
+    library, no certificate, nothing proved -- it separates the abstraction from Alg. 4."""
+
+    grid: StateGrid
+    centres: np.ndarray  # [M, m, n+1]
+    policy: np.ndarray  # [H, N, Z]
+    succ: np.ndarray  # [Z, N]
+    initial: int
+    final: np.ndarray  # [Z] bool
+
+    def start(self, x: np.ndarray) -> np.ndarray:
+        return self.succ[self.initial, self.grid.abs(x)]  # type: ignore[no-any-return]
+
+    def control(self, x: np.ndarray, s: np.ndarray, k: int) -> np.ndarray:
+        return kappa(x, self.centres[self.policy[k, self.grid.abs(x), s]])
+
+    def advance(self, s: np.ndarray, x_next: np.ndarray) -> np.ndarray:
+        return self.succ[s, self.grid.abs(x_next)]  # type: ignore[no-any-return]
+
+    def accepting(self, s: np.ndarray) -> np.ndarray:
+        return self.final[s]  # type: ignore[no-any-return]
+
+
+@dataclass(frozen=True)
+class Model:
+    """The DP over Σ̂'s rows for one I (I = M: every row)."""
+
+    count: int
+    parts: dict[int, list[int]] | None  # None: every partition
+    result: DPResult
+    controller: CentrePlanner
+
+
+def _rate(success: np.ndarray | None) -> str:
+    if success is None or not len(success):
         return "-"
+    wins, total = int(success.sum()), len(success)
     low, high = clopper_pearson(wins, total)
     return f"{wins}/{total} = {wins / total:.3f} [{low:.3f}, {high:.3f}]"
+
+
+def _span(values: np.ndarray) -> str:
+    return f"{values.min():.4f} / {values.mean():.4f}" if len(values) else "-"
 
 
 def _arch(hidden: tuple[int, ...]) -> str:
     return f"{len(hidden)}x{hidden[0]}"
 
 
-def _expert(task, args, timings):  # type: ignore[no-untyped-def]
+def _expert(task: Task, args: argparse.Namespace,
+            timings: dict[str, float]) -> tuple[Expert, ExpertRuns]:
     start = time.perf_counter()
     ex = expert_policy(task, (1, 1, 1) if args.quick else (2, 2, 1))
     runs = expert_runs(task, ex, 100 if args.quick else 400, seed=0)
     timings["expert (DP on the refined grid + runs)"] = time.perf_counter() - start
-    return runs
+    return ex, runs
 
 
 def _networks(task, data, work, args, timings):  # type: ignore[no-untyped-def]
@@ -100,24 +181,28 @@ def _networks(task, data, work, args, timings):  # type: ignore[no-untyped-def]
     return out
 
 
-def _planner(task, work, net_path, args, timings, alg6):  # type: ignore[no-untyped-def]
-    """train --pairs used (Alg. 4, over the Alg. 6 rows if ``alg6``), plan, runtime."""
-    tag = "alg6" if alg6 else "full"
+def _planner(task: Task, work: Path, net_path: Path, args: argparse.Namespace,
+             timings: dict[str, float],
+             nearest: int | None) -> tuple[ComposedPlanner, RuntimeTransfer]:
+    """train --pairs used (Alg. 4, over the Alg. 6 rows of I = ``nearest`` if given),
+    plan, runtime."""
+    tag = "full" if nearest is None else f"alg6-{nearest}"
     lib, key, plan = work / f"lib-{tag}", work / "key", work / f"study1-{tag}.plan"
-    model = work / "alg6.npz"
-    rows = ["--imitation", str(net_path), "--nearest", "25"] if alg6 else []
+    model = work / f"{tag}.npz"
+    rows = [] if nearest is None else ["--imitation", str(net_path), "--nearest", str(nearest)]
     steps = [(f"train --pairs used ({tag})",
               ["train", str(SPEC), "--pairs", "used", *rows, "--workers", str(args.workers),
                "-o", str(lib)] + (["--episodes", "100"] if args.quick else []))]
-    if alg6:
-        steps.append(("abstract (Alg. 6, I = 25)", ["abstract", str(SPEC), *rows, "-o",
-                                                    str(model)]))
+    if nearest is not None:
+        steps.append((f"abstract (Alg. 6, I = {nearest})",
+                      ["abstract", str(SPEC), *rows, "-o", str(model)]))
     if not key.exists():
         steps.append(("keygen", ["keygen", "-o", str(key)]))
     steps.append((f"plan ({tag}, DP over verified pairs)",
                   ["plan", str(SPEC), "--library", str(lib), "--certificate",
                    str(lib / "certificate.json"), "--key", str(key), "-o", str(plan),
-                   "--workers", str(args.workers), *(["--model", str(model)] if alg6 else [])]))
+                   "--workers", str(args.workers),
+                   *([] if nearest is None else ["--model", str(model)])]))
     for name, argv in steps:
         start = time.perf_counter()
         code = cli(argv)
@@ -131,13 +216,64 @@ def _planner(task, work, net_path, args, timings, alg6):  # type: ignore[no-unty
     return ComposedPlanner(verified, library, task.state_grid, transfer), transfer
 
 
-def _planned(task, runtime, states):  # type: ignore[no-untyped-def]
-    """(runs from the states, 'min / mean' of V̂_0 at their cells)."""
-    if not len(states):
-        return None, "-"
-    values = runtime.plan.start_values(task.state_grid.abs(states))
-    runs = rollouts(task, runtime, states, REPEATS, seed=11)
-    return runs, f"{values.min():.4f} / {values.mean():.4f}"
+def _models(task: Task, net: ReluNetwork, counts: list[int],
+            timings: dict[str, float]) -> list[Model]:
+    """The DP over Σ̂'s rows for each I of ``counts`` (Alg. 6 with ``net``) and over all."""
+    start = time.perf_counter()
+    grid, ctrl = task.state_grid, task.controller_grid
+    full, dfa = build_mdp(task), task_dfa(task)
+    labels = task.labelling.cell_letter
+    succ = label_successors(dfa, labels)
+    final = np.isin(np.arange(dfa.n_states), list(dfa.accepting))
+    out = []
+    for count in [*counts, ctrl.n_partitions]:
+        parts = None if count == ctrl.n_partitions else nearest_partitions(net, grid, ctrl,
+                                                                           count)
+        mdp = full if parts is None else full.restricted(parts)
+        result = dp_plan(mdp, dfa, labels, task.horizon)
+        out.append(Model(count, parts, result, CentrePlanner(
+            grid, ctrl.all_centers(), result.policy, succ, dfa.initial, final)))
+    timings["Σ̂ and the DP for each I (diagnosis)"] = time.perf_counter() - start
+    return out
+
+
+def _runs(task: Task, controller: Any, states: np.ndarray) -> Runs | None:
+    return rollouts(task, controller, states, REPEATS, seed=SEED) if len(states) else None
+
+
+def _success(runs: Runs | None) -> np.ndarray | None:
+    return None if runs is None else runs.success
+
+
+def _diagnosis(task: Task, arch: str, states: np.ndarray, models: list[Model],
+               planners: dict[int, tuple[ComposedPlanner, RuntimeTransfer]]) -> list[list[str]]:
+    """Rows of the I sweep from one network's falsifying states."""
+    cells = task.state_grid.abs(states)
+    full = models[-1]
+    s0 = full.controller.start(states)
+    best = full.result.policy[0, cells, s0]
+    rows = []
+    for model in models:
+        kept = len(cells) if model.parts is None else \
+            sum(int(b in model.parts[q]) for q, b in zip(cells.tolist(), best.tolist(),
+                                                         strict=True))
+        runtime = planners.get(model.count)
+        planned = runtime[0].plan.start_values(cells) if runtime else np.zeros(0)
+        rows.append([arch, f"{model.count}", f"{kept}/{len(cells)}",
+                     _span(model.result.values[cells, s0]),
+                     _rate(_success(_runs(task, model.controller, states))),
+                     _span(planned),
+                     _rate(_success(_runs(task, runtime[0], states))) if runtime else "-"])
+    return rows
+
+
+def _markdown(columns: list[str], rows: list[list[str]]) -> str:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---:|" * len(columns)]
+    return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
+
+
+def _nearest(text: str) -> list[int]:
+    return sorted({int(v) for v in text.split(",") if v.strip()})
 
 
 def main() -> int:
@@ -145,36 +281,50 @@ def main() -> int:
     parser.add_argument("--budget", type=float, default=60.0,
                         help="falsification seconds per network")
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--nearest", type=_nearest, default=[25], metavar="I,I,...",
+                        help="Alg. 6 planners to train and plan, by I (default: 25)")
     parser.add_argument("--quick", action="store_true",
                         help="expert on the spec's grid, fewer runs and episodes (a smoke run)")
     args = parser.parse_args()
     started = time.strftime("%Y-%m-%d %H:%M:%S %Z")
     task = load_task(SPEC)
+    parts = task.controller_grid.n_partitions
+    if not all(1 <= i < parts for i in args.nearest):
+        parser.error(f"--nearest: each I must lie in [1, {parts - 1}] (I = {parts} is the "
+                     "full Σ̂, always run)")
     timings: dict[str, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(tmp)
-        runs = _expert(task, args, timings)
+        expert, runs = _expert(task, args, timings)
         save_trajectories(runs.data, work / "expert.npz")
         nets = _networks(task, runs.data, work, args, timings)
-        planners = [_planner(task, work, nets[1][2], args, timings, alg6)
-                    for alg6 in (False, True)]
-        rows, top, bottom = [], [], []
+        planners = {parts: _planner(task, work, nets[1][2], args, timings, None)}
+        for i in args.nearest:
+            planners[i] = _planner(task, work, nets[1][2], args, timings, i)
+        models = _models(task, nets[1][1].network, args.nearest, timings)
+        first = args.nearest[0]
+        rows, sweep, top, bottom = [], [], [], []
         for hidden, result, _, baseline, found in nets:
             states = found.states
-            (full, full_v), (sub, sub_v) = [_planned(task, runtime, states)
-                                            for runtime, _ in planners]
-            noisy = rollouts(task, NetworkController(result.network), states, REPEATS,
-                             seed=11) if len(states) else None
+            cells = task.state_grid.abs(states)
+            demos = int(np.isin(task.state_grid.abs(runs.data.states), cells).sum())
+            full = _runs(task, planners[parts][0], states)
+            sub = _runs(task, planners[first][0], states)
+            noisy = _runs(task, NetworkController(result.network), states)
             nominal = rollouts(task, NetworkController(result.network), states, 1, seed=0,
                                noise=False) if len(states) else None
-            first = "none found" if found.first_seconds is None else \
+            when = "none found" if found.first_seconds is None else \
                 f"{found.first_seconds:.2f}"
             rows.append([_arch(hidden), f"{result.validation_mse:.3f}", _rate(baseline.success),
-                         first, f"{len(states)} ({found.evaluations:,} runs, "
-                                f"{found.seconds:.0f} s)", f"{found.lowest:.3f}",
-                         _rate(noisy.success) if noisy else "-",
-                         _rate(full.success) if full else "-", full_v,
-                         _rate(sub.success) if sub else "-", sub_v])
+                         when, f"{len(states)} ({found.evaluations:,} runs, "
+                               f"{found.seconds:.0f} s)", f"{found.lowest:.3f}",
+                         f"{demos:,}", _rate(_success(_runs(task, ExpertController(expert),
+                                                               states))),
+                         _rate(_success(noisy)), _rate(_success(full)),
+                         _span(planners[parts][0].plan.start_values(cells)),
+                         _rate(_success(sub)),
+                         _span(planners[first][0].plan.start_values(cells))])
+            sweep += _diagnosis(task, _arch(hidden), states, models, planners)
             if full is not None and nominal is not None:
                 shown = (np.arange(len(states))[:, None] * REPEATS + np.arange(5)).ravel()
                 top.append(Panel(f"from the {_arch(hidden)} network's states (5 runs each)",
@@ -183,28 +333,56 @@ def main() -> int:
                                     nominal.trajectories, nominal.success, states))
     if top:
         plot_panels(task, [top, bottom], RESULTS / "study1.png",
-                    "Study 1: neurosymbolic planner (top, full Σ̂, true kernel) vs imitation "
+                    "Study 1: neurosymbolic planner (top, full model, true kernel) vs imitation "
                     "networks (bottom, nominal model) from the falsifying initial states",
                     ["neurosymbolic", "imitation"])
-    notes = [f"expert: {int(runs.success.sum())}/{len(runs.success)} runs satisfied the task "
-             f"({len(runs.data):,} state-action rows kept)",
-             *[f"runtime transfer (Alg. 5, {tag}) trained {len(t.added)} networks during the "
-               f"planner's runs ({len(t.failed)} failed)"
-               for tag, (_, t) in zip(("full Σ̂", "Alg. 6"), planners, strict=True)],
+    transfers = [f"runtime transfer (Alg. 5, {'full Σ̂' if i == parts else f'Alg. 6, I = {i}'}) "
+                 f"trained {len(t.added)} networks during the planner's runs "
+                 f"({len(t.failed)} failed)" for i, (_, t) in planners.items()]
+    notes = [f"expert: {int(runs.success.sum())}/{len(runs.success)} runs from uniform points "
+             f"of X0 satisfied the task ({len(runs.data):,} state-action rows kept)",
+             *transfers,
              "planner (full Σ̂): train --pairs used (Alg. 4) and plan over the verified "
              "networks; planner (Alg. 6): the same over the rows the 2x64 network selects "
-             "(I = 25 of 240), plan --model; both with the spec's [training] defaults",
+             f"(I = {first} of {parts}), plan --model; both with the spec's [training] "
+             "defaults",
              "falsification: nominal model (no noise), robustness of "
              f"{SAFETY!r} and of staying in X; a state is a counterexample when it is < 0",
-             "imitation and planner rates: 100 runs per falsifying state on the true kernel; "
+             f"expert, imitation and planner rates: {REPEATS} runs per falsifying state on the "
+             f"true kernel, the same states and noise seed ({SEED}) for each; "
              "'random X0' = one run from each of 500 uniform points of X0",
+             "demo rows in their cells: expert state-action rows in the falsifying states' "
+             "cells (data coverage there)",
              "V̂_0: each plan's value at the falsifying states' cells (min / mean)",
              *[f"time: {k}: {v:.1f} s" for k, v in timings.items()]]
+    columns = ["network", "val MSE", "imitation, random X0", "first collision s",
+               "falsifying states", "lowest robustness", "demo rows in their cells",
+               "expert from them", "imitation from them", "planner (full Σ̂) from them",
+               "V̂_0 (full) min / mean", f"planner (Alg. 6, I = {first}) from them",
+               f"V̂_0 (Alg. 6, I = {first}) min / mean"]
     emit("study1", "Study 1: imitation networks vs the neurosymbolic planner (Dubins)",
-         ["network", "val MSE", "imitation, random X0", "first collision s",
-          "falsifying states", "lowest robustness", "imitation from them",
-          "planner (full Σ̂) from them", "V̂_0 (full) min / mean",
-          "planner (Alg. 6) from them", "V̂_0 (Alg. 6) min / mean"], rows, notes, started)
+         columns, rows, notes, started, facts={"table": _markdown(columns, rows)},
+         repeats=f"{REPEATS} runs per falsifying state, one study run",
+         threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
+    sweep_columns = ["falsifying states of", "Σ̂ rows per cell (I)",
+                     "cells where full Σ̂'s Γ̂_0 is among the I", "V̂_0 of the rows min / mean",
+                     "centre controllers from them", "V̂_0 of the plan min / mean",
+                     "verified planner from them"]
+    emit("study1_nearest", "Study 1, issue 22: the planner from the falsifying states by "
+         "Alg. 6's I (I = 240: the full Σ̂)", sweep_columns, sweep,
+         ["Σ̂ rows: the DP over the Alg. 6 rows (the 2x64 network's I nearest partitions "
+          "per cell) alone, before any library; its V̂_0 at the falsifying cells",
+          "centre controllers: that DP's policy applying u = ct(P) [x; 1] of the partition "
+          "it selects (what Σ̂ assumes; no network, nothing certified)",
+          "plan / verified planner: train --pairs used, plan over the verified networks, the "
+          "runtime of Alg. 5 (as in study1.md)",
+          f"{REPEATS} runs per falsifying state on the true kernel, noise seed {SEED}, "
+          "95% Clopper-Pearson intervals",
+          "Γ̂_0 among the I: at how many falsifying cells the full Σ̂'s step-0 choice is one "
+          "of the I partitions Alg. 6 keeps"],
+         started, facts={"table": _markdown(sweep_columns, sweep)},
+         repeats=f"{REPEATS} runs per falsifying state, one study run",
+         threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
     return 0
 
 
