@@ -150,7 +150,8 @@ def main() -> int:
              "stage_proof_ms": f"{per_ms['proof']:.2f} ms",
              "stage_checker_ms": f"{per_ms['checker']:.2f} ms",
              "goal": goal(f"check-library --project, {COUNT} random 1x6 networks, 2 workers",
-                          today.median, 10, "s"),
+                          today.median, 10, "s", runs=today.repeats,
+                          void=None if same else "outputs differ from the baseline's"),
              "outputs": "identical to the baseline's" if same else "DIFFERENT",
              "load": f"{before} at the start, {after} at the end"}
     if len(timing) > 1:

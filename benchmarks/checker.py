@@ -38,6 +38,7 @@ SPEC = ROOT / "specs" / "dubins.toml"
 BASELINE = "dc16fc2"
 TARGET_MS = 1.0
 sys.path.insert(0, str(ROOT / "benchmarks"))
+sys.path.insert(0, str(ROOT))  # this checkout's nsverify, not an installed one
 
 from harness import Timing, emit, goal, limit_threads, load, ratio  # noqa: E402
 
@@ -127,7 +128,9 @@ def main() -> int:
              "baseline_ms_per_entry": f"{best['baseline']:.3f} ms ({BASELINE}, Fraction)",
              "speedup": ratio(best["baseline"], best["today"]),
              "goal": goal(f"exact checker, {count} entries, one process", ms["today"].median,
-                          TARGET_MS, "ms per entry", "median of the runs' means"),
+                          TARGET_MS, "ms per entry", "median of the runs' means",
+                          runs=ms["today"].repeats,
+                          void=None if agree else "the checkers' verdicts differ"),
              "load": f"{before} at the start, {after} at the end"}
     emit("checker", f"Exact checker on the Study-2 certificate ({count} entries, {size:.1f} MiB, "
                     "one process)", ("checker", "wall s (min / median)",

@@ -30,7 +30,6 @@ Run:  python benchmarks/distributed.py [--quick] [--repeats 3]
 from __future__ import annotations
 
 import argparse
-import os
 import shutil
 import statistics
 import subprocess
@@ -67,8 +66,8 @@ Timing = harness.Timing
 
 
 def _env(cache: Path) -> dict[str, str]:
-    path = os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep)
-    return {**os.environ, "PYTHONPATH": path, "NSVERIFY_CACHE_DIR": str(cache)}
+    """This checkout's nsverify first on the path (harness.child) and the run's cache."""
+    return {**harness.child()["env"], "NSVERIFY_CACHE_DIR": str(cache)}
 
 
 @contextmanager
@@ -115,11 +114,13 @@ def _tail(path: Path) -> str:
 
 
 def _run(argv: list[str], cache: Path) -> float:
+    """Seconds of ``nsverify ARGV`` in a fresh process of this checkout's code; a failure,
+    or a certificate the check rejects (exit 1), stops the benchmark."""
     start = time.perf_counter()
     proc = subprocess.run([sys.executable, "-m", "nsverify", *argv], capture_output=True,
-                          text=True, check=False, env=_env(cache))
+                          text=True, check=False, env=_env(cache), cwd=ROOT)
     seconds = time.perf_counter() - start
-    if proc.returncode not in (0, 1):
+    if proc.returncode not in ((0,) if argv[0] == "check-certificate" else (0, 1)):
         raise SystemExit(f"nsverify {' '.join(argv)} failed:\n{proc.stderr}")
     return seconds
 
@@ -205,16 +206,16 @@ def _skip(job: object) -> None:
 def _transport(address: str, certificate: Path, library: Path,
                repeats: int) -> tuple[float, Timing]:
     """What shipping the check's jobs costs on their own: ms per entry for the client to
-    pickle them (as ``dask_map`` does), and seconds of a ``dask_map`` over them whose
-    function does nothing (pickling, the scheduler, the workers' unpickling)."""
-    import pickle
+    pickle them (as ``dask_map`` does, chunk by chunk; the median of ``repeats``), and the
+    seconds of a ``dask_map`` over them whose function does nothing (pickling, the
+    scheduler, the workers' unpickling)."""
 
-    from nsverify.distributed import connect, dask_map
+    from nsverify.distributed import _chunks, _packed, connect, dask_map
 
     _, jobs = _check_jobs(certificate, library)
-    begin = time.perf_counter()
-    pickle.dumps(jobs, protocol=5)
-    pickle_ms = (time.perf_counter() - begin) / len(jobs) * 1e3
+    size = max(1, len(jobs) // 16)  # dask_map's chunks on 2 workers
+    packing = harness.timed(lambda: [_packed(part) for part in _chunks(jobs, size)], repeats)[0]
+    pickle_ms = packing.median / len(jobs) * 1e3
     with connect(address) as client:
         list(dask_map(client, address, _skip, jobs))  # warm up
         return pickle_ms, harness.timed(lambda: list(dask_map(client, address, _skip, jobs)),
@@ -236,7 +237,8 @@ def _client_start(address: str, repeats: int, cache: Path) -> Timing:
     times = []
     for _ in range(max(repeats, 1)):
         proc = subprocess.run([sys.executable, "-c", _CLIENT.format(address=address)],
-                              capture_output=True, text=True, check=True, env=_env(cache))
+                              capture_output=True, text=True, check=True, env=_env(cache),
+                              cwd=ROOT)
         times.append(float(proc.stdout.split()[-1]))
     return _timing(times)
 
@@ -281,6 +283,7 @@ def main() -> int:
     args = parser.parse_args()
     threads = harness.limit_threads(1)
     count, entries, side, parts = (120, 100, 10, 100) if args.quick else (658, 500, 16, 900)
+    quick = "--quick: smaller cases" if args.quick else None
     rows: list[list[str]] = []
     facts: dict[str, str] = {}
     with tempfile.TemporaryDirectory() as tmp:
@@ -346,7 +349,8 @@ def main() -> int:
                  f"{local_ms:.3f} ms per task", "", ""])
     rows.append([f"check-certificate's {entries} jobs shipped, nothing checked",
                  "Dask dask_map of a no-op over them", shipped.text(), "", ""])
-    rows.append([f"check-certificate's {entries} jobs pickled by the client", "pickle.dumps",
+    rows.append([f"check-certificate's {entries} jobs pickled by the client",
+                 "dask_map's chunks, median",
                  f"{pickle_ms:.3f} ms per entry", "", ""])
     rows.append(["Dask client start (import, connect)", "--scheduler (running cluster)",
                  client.text(), "", ""])
@@ -379,11 +383,12 @@ def main() -> int:
              "goal_check_certificate": harness.goal(
                  f"check-certificate --scheduler, {entries} entries, over --workers 2",
                  checks["--scheduler"].median / checks["--workers 2"].median, 1.15, "x",
-                 "ratio of medians"),
+                 "ratio of medians", runs=args.repeats, void=quick),
              "goal_check_library": harness.goal(
                  f"check-library --project --scheduler, {count} networks, over --workers 2",
                  libs["--scheduler"].median / libs["--workers 2"].median, 1.15, "x",
-                 "ratio of medians"),
+                 "ratio of medians", runs=args.repeats,
+                 void=quick or (None if same_lib else "outputs differ")),
              "outputs": "identical" if same_lib and same_npz else "DIFFERENT",
              "load": f"{before} at the start, {after} at the end"}
     per_network = libs["--workers 2"].min * 2 / count

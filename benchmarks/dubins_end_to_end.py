@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import shutil
 import subprocess
 import sys
@@ -27,7 +26,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.harness import Timing, emit, goal, timed  # noqa: E402
+from benchmarks.harness import Timing, child, emit, goal, timed  # noqa: E402
 
 FIGURES = {"trajectories.png": "dubins_simulation.png", "values.png": "dubins_values.png"}
 
@@ -46,11 +45,14 @@ def _interval(path: Path) -> str:
 def _demo(folder: Path, train: bool) -> int:
     """One ``nsverify demo`` as a fresh process with an empty cache of its own, as a
     first run after a fresh install meets it (import time included)."""
-    env = {**os.environ, "NSVERIFY_CACHE_DIR": str(folder.with_name(f"{folder.name}.cache")),
-           "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])}
+    cache = folder.with_name(f"{folder.name}.cache")
+    if cache.exists():
+        raise SystemExit(f"{cache} exists: the demo's cache must start empty; choose a new --out")
+    run = child()
+    run["env"]["NSVERIFY_CACHE_DIR"] = str(cache)
     argv = [sys.executable, "-m", "nsverify", "demo", "--out", str(folder),
             *(["--train"] if train else [])]
-    return subprocess.run(argv, env=env, stdout=subprocess.DEVNULL, check=False).returncode
+    return subprocess.run(argv, stdout=subprocess.DEVNULL, check=False, **run).returncode
 
 
 def run(out: Path, train: bool, repeats: int) -> int:
@@ -59,7 +61,7 @@ def run(out: Path, train: bool, repeats: int) -> int:
     timing, _ = timed(lambda: codes.append(_demo(next(runs), train)), repeats)
     if any(codes):
         print(f"nsverify demo exited {codes}; figures not copied", file=sys.stderr)
-        return max(codes)
+        return 1
     last = folders[-1]
     target = ROOT / "docs" / "figures"
     target.mkdir(parents=True, exist_ok=True)
@@ -111,8 +113,8 @@ def _figures(out: Path, train: bool, timing: Timing) -> tuple[list[list[str]], d
         f"Clopper-Pearson [{low:.4f}, {high:.4f}] | estimated on the true kernel |"])
     facts = {"demo_time": f"{timing.median:.0f} s (median of {timing.repeats} runs; min "
                           f"{timing.min:.0f} s)",
-             "goal": goal("nsverify demo, a fresh process with an empty cache, 2 cores",
-                          timing.median, 90, "s"),
+             "goal": goal(f"nsverify demo{' --train' * train}, a fresh process with an "
+                          "empty cache", timing.median, 90, "s", runs=timing.repeats),
              "three_numbers": table, "value_min": f"{sim['value_min']:.4f}",
              "simulated": f"{sim['rate']:.3f} [{low:.3f}, {high:.3f}]",
              "robot_interval": robot_interval, "robot_simulated": robot_rate}

@@ -29,6 +29,7 @@ from __future__ import annotations
 import json
 import os
 import platform
+import re
 import shlex
 import statistics
 import subprocess
@@ -37,6 +38,7 @@ import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = RESULTS.parents[1]
@@ -115,9 +117,22 @@ def commit() -> str:
     dirty = _git("status", "--porcelain", "--", "nsverify", "benchmarks", "specs",
                  ":!benchmarks/results")
     now = head + (" (with uncommitted changes)" if dirty else "")
+    module = sys.modules.get("nsverify")
+    where = Path(getattr(module, "__file__", None) or ROOT / "nsverify").resolve()
+    if not where.is_relative_to(ROOT):  # the figures are of another copy's code
+        now += f" (but nsverify was imported from {where.parent}, not this checkout)"
     if _COMMIT_AT_START and _COMMIT_AT_START[0] != now:
         return f"{now} (changed during the run, which started at {_COMMIT_AT_START[0]})"
     return now
+
+
+def child() -> dict[str, Any]:
+    """``subprocess.run`` keywords under which ``python -m nsverify`` (or ``-c``) runs this
+    checkout's code: PYTHONPATH leads with ROOT, and the working directory is ROOT, since
+    ``-m`` and ``-c`` put the working directory first on the path (another checkout's
+    ``nsverify/`` there would be imported instead)."""
+    path = os.pathsep.join(p for p in (str(ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    return {"env": {**os.environ, "PYTHONPATH": path}, "cwd": ROOT}
 
 
 def _git(*args: str) -> str:
@@ -164,21 +179,37 @@ def command() -> str:
     return shlex.join(["python", shown, *sys.argv[1:]])
 
 
-def goal(what: str, measured: float, limit: float, unit: str, how: str = "median") -> str:
+def goal(what: str, measured: float, limit: float, unit: str, how: str = "median", *,
+         runs: int, cores: int = 2, void: str | None = None) -> str:
     """A performance goal's verdict, as results facts named ``goal...`` carry it and
-    ``run_all`` summarises them: met when ``measured <= limit``.
+    ``run_all`` summarises them: met when ``measured <= limit``, judged only on at least
+    3 runs on a machine of ``cores`` CPUs, and only when the run's outputs are sound
+    (``void`` names what is not: "not judged", with the reason).  The
+    measured figure is printed with as many digits as it takes to agree with the verdict.
 
-    >>> goal("nsverify demo", 67.2, 90, "s")
-    'nsverify demo: at most 90 s; measured 67.2 s (median): met'
+    >>> goal("nsverify demo", 67.2, 90, "s", runs=3, cores=_cpus())
+    'nsverify demo: at most 90 s; measured 67.2 s (median of 3): met'
+    >>> goal("check", 1.0004, 1, "ms", runs=3, cores=_cpus())
+    'check: at most 1 ms; measured 1.0004 ms (median of 3): MISSED'
     """
-    verdict = "met" if measured <= limit else "MISSED"
-    return f"{what}: at most {limit:g} {unit}; measured {_figure(measured)} {unit} ({how}): " \
+    met = measured <= limit
+    shown = next(text for digits in range(3, 18) if
+                 ((text := f"{measured:.{digits}g}") and (float(text) <= limit) == met))
+    verdict = "met" if met else "MISSED"
+    if void:
+        verdict = f"not judged ({void})"
+    elif runs < 3:
+        verdict = f"not judged (only {runs} run{'s' * (runs != 1)})"
+    elif _cpus() != cores:
+        verdict = f"not judged ({_cpus()} CPUs; the goal is for {cores})"
+    return f"{what}: at most {limit:g} {unit}; measured {shown} {unit} ({how} of {runs}): " \
         f"{verdict}"
 
 
-def _figure(value: float) -> str:
-    """Three significant figures, without exponent, for goal verdicts."""
-    return f"{value:.3g}" if abs(value) < 100 else f"{value:.0f}"
+#: What :func:`goal` writes, for the readers that check and tabulate goals.
+GOAL = re.compile(r"^(?P<what>.+): at most (?P<limit>[\d.e+-]+) (?P<unit>.+?); measured "
+                  r"(?P<measured>[\d.e+-]+) (?P=unit) \((?P<how>[^()]+)\): "
+                  r"(?P<verdict>met|MISSED|not judged \(.+\))$")
 
 
 def ratio(num: float | None, den: float | None, digits: int = 2) -> str:

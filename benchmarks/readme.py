@@ -47,8 +47,8 @@ def record(name: str, results: Path = RESULTS) -> dict[str, object] | str:
     path = results / f"{name}.json"
     try:
         data = json.loads(path.read_text())
-    except (OSError, ValueError) as exc:
-        return f"{name}.json cannot be read ({exc}); run the benchmark"
+    except (OSError, ValueError, RecursionError) as exc:
+        return f"{name}.json cannot be read ({type(exc).__name__}: {exc}); run the benchmark"
     if not isinstance(data, dict) or not isinstance(data.get("facts", {}), dict):
         return f"{name}.json is not a results record (an object whose facts are an object)"
     prov = data.get("provenance", {})
@@ -58,7 +58,8 @@ def record(name: str, results: Path = RESULTS) -> dict[str, object] | str:
                not prov[k].strip()]
     if missing:
         return f"{name}.json: its provenance lacks {', '.join(missing)}"
-    if "uncommitted" in prov["commit"] or "changed during" in prov["commit"]:
+    if any(flag in prov["commit"] for flag in ("uncommitted", "changed during",
+                                                "not this checkout")):
         return (f"{name}.json was measured on code that is not a commit ({prov['commit']}); "
                 "commit, then run the benchmark again")
     return data  # type: ignore[no-any-return]

@@ -73,25 +73,54 @@ def missing_peers(part: Part) -> list[str]:
     return out
 
 
-def goal_table(results: Path = ROOT / "benchmarks" / "results") -> str:
-    """Every performance goal the results files state (facts named ``goal...``, written
-    by :func:`harness.goal`), with the commit and date of the run that measured it.
+#: The performance goals a whole run must show, as (results file, fact): each is listed
+#: whether or not its file states it ("not measured" when it does not).
+GOALS = (("dubins_end_to_end", "goal"), ("training", "goal"), ("checker", "goal"),
+         ("check_library", "goal"), ("distributed", "goal_check_certificate"),
+         ("distributed", "goal_check_library"))
 
-    A file that cannot be read is named in the table rather than skipped.
-    """
+
+def _cell(text: object) -> str:
+    return str(text).replace("|", "\\|").replace("\n", " ")
+
+
+def _record(path: Path) -> tuple[dict[str, object], dict[str, object]] | str:
+    """(facts, provenance) of a results record, or why it cannot be read."""
+    try:
+        data = json.loads(path.read_text())
+    except (OSError, ValueError, RecursionError) as exc:
+        return f"unreadable ({type(exc).__name__})"
+    if not isinstance(data, dict) or not isinstance(data.get("facts"), dict) or \
+            not isinstance(data.get("provenance"), dict):
+        return "not a results record"
+    return data["facts"], data["provenance"]
+
+
+def goal_table(results: Path = ROOT / "benchmarks" / "results") -> str:
+    """Every performance goal: those of :data:`GOALS` first, then any other ``goal...``
+    fact a results file states (``run_all.json`` itself excepted), each with the commit
+    and date of the run that measured it; a goal that is missing, unreadable or not in
+    :func:`harness.goal`'s form says so rather than vanishing."""
+    from harness import GOAL
+
+    records = {p.stem: _record(p) for p in sorted(results.glob("*.json")) if p.stem != "run_all"}
+    wanted = list(GOALS) + sorted((name, key) for name, rec in records.items()
+                                  if not isinstance(rec, str) for key in rec[0]
+                                  if key.startswith("goal") and (name, key) not in GOALS)
     lines = ["| goal | verdict | results file | commit | date |", "|---|---|---|---|---|"]
-    for path in sorted(results.glob("*.json")):
-        try:
-            data = json.loads(path.read_text())
-            facts, prov = dict(data.get("facts", {})), dict(data["provenance"])
-        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
-            lines.append(f"| - | unreadable: {exc} | {path.name} | - | - |")
+    for name, key in wanted:
+        rec = records.get(name, "not measured (no results file)")
+        if isinstance(rec, str):
+            lines.append(f"| {name}.{key} | {_cell(rec)} | {name}.json | - | - |")
             continue
-        for key, text in sorted(facts.items()):
-            if key.startswith("goal") and isinstance(text, str):
-                what, _, verdict = text.partition(": at most ")
-                lines.append(f"| {what} | at most {verdict} | {path.name} | "
-                             f"{prov.get('commit', '?')} | {prov.get('date', '?')} |")
+        facts, prov = rec
+        text = facts.get(key)
+        match = GOAL.match(text) if isinstance(text, str) else None
+        what, verdict = (match["what"], text[len(match["what"]) + 2:]) if match else \
+            (f"{name}.{key}", "not measured" if text is None else f"not a goal: {text!r}")
+        lines.append(f"| {_cell(what)} | {_cell(verdict)} | {name}.json | "
+                     f"{_cell(prov.get('commit', 'no commit recorded'))} | "
+                     f"{_cell(prov.get('date', 'no date recorded'))} |")
     return "\n".join(lines)
 
 
@@ -151,7 +180,8 @@ def _run_parts(parts: list[Part], whole: bool) -> int:
         emit("run_all", "All benchmarks, one after the other",
              ["part", "command", "exit", "seconds", "missing peers"], rows,
              [note, "performance goals, from the results files' facts named goal...:", goals],
-             facts={"total": f"{total / 60:.0f} min ({note})", "goals": goals}, repeats=1)
+             facts={"total": f"{total / 60:.0f} min ({note})", "performance_goals": goals},
+             repeats=1)
     print(goals)
     print(note)
     readme = subprocess.run([sys.executable, "-m", "benchmarks.readme"], cwd=ROOT,

@@ -61,7 +61,8 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import Timing, emit, goal, limit_threads, load, timed
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's nsverify
+from harness import Timing, child, emit, goal, limit_threads, load, timed
 
 from nsverify.spec import Task, load_task
 from nsverify.training import formal, ppo
@@ -127,7 +128,7 @@ def cli_train(spec: Path, pairs: str, workers: int, out: Path) -> Run:
             pairs, "--workers", str(workers), "--force"]
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     start = time.perf_counter()
-    done = subprocess.run(argv, capture_output=True, text=True, check=False)
+    done = subprocess.run(argv, capture_output=True, text=True, check=False, **child())
     seconds = time.perf_counter() - start
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
@@ -566,8 +567,9 @@ def _case_256(args: argparse.Namespace, folder: Path,
                         f"--workers {args.workers} on specs/dubins.toml with 8 x 8 x 4 cells and "
                         f"one controller partition (256 networks, {_setting(task.training)}), "
                         "end to end in a fresh process")
-    facts["goal"] = goal("train --pairs all, 256 networks (8 x 8 x 4 cells), 2 workers",
-                         t.median, 30, "s")
+    facts["goal"] = goal(f"train --pairs all, 256 networks (8 x 8 x 4 cells), {args.workers} "
+                         "workers", t.median, 30, "s", runs=t.repeats,
+                         void="--quick" if args.quick else None)
     run = cli_train(paper, "all", args.workers, folder / "lib884p")
     config = load_task(paper).training
     rows.append(["256 networks: the same, paper setting", f"{run.certified}/{run.trained} "

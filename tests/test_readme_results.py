@@ -57,19 +57,36 @@ def test_no_measured_number_outside_the_markers() -> None:
 
 
 def test_every_results_file_carries_its_provenance() -> None:
-    tables = sorted((ROOT / "benchmarks" / "results").glob("*.md"))
-    assert tables
+    folder = ROOT / "benchmarks" / "results"
+    stems = sorted({p.stem for p in folder.glob("*.md")} | {p.stem for p in folder.glob("*.json")})
+    assert stems
     quoted = {f.name for f in figures(README)}
-    for table in tables:
-        record = table.with_suffix(".json")
+    for stem in stems:
+        table, record = folder / f"{stem}.md", folder / f"{stem}.json"
         assert record.exists(), f"{table.name} has no {record.name} (provenance)"
+        assert table.exists(), f"{record.name} has no {table.name} (a run stopped between them)"
         prov = json.loads(record.read_text())["provenance"]
         assert all(str(prov.get(k, "")).strip() for k in PROVENANCE), (record.name, prov)
         page = table.read_text()  # the page is the record's (not torn by a stopped run)
         assert f"* commit: {prov['commit']}\n" in page, f"{table.name}: not {record.name}'s run"
         assert f"* date: {prov['date']}\n" in page, f"{table.name}: not {record.name}'s run"
-        if table.stem in quoted:  # README's figures come from committed code
+        if stem in quoted:  # README's figures come from committed code
             assert "uncommitted" not in prov["commit"], f"{record.name}: uncommitted code"
+
+
+def test_every_stated_goal_is_in_form_and_its_verdict_follows_from_its_figures() -> None:
+    from benchmarks.harness import GOAL
+
+    for record in sorted((ROOT / "benchmarks" / "results").glob("*.json")):
+        facts = json.loads(record.read_text()).get("facts", {})
+        for key, text in facts.items():
+            if not key.startswith("goal"):
+                continue
+            match = GOAL.match(text)
+            assert match, f"{record.name}: {key} is not in harness.goal's form: {text!r}"
+            met = float(match["measured"]) <= float(match["limit"])
+            if not match["verdict"].startswith("not judged"):
+                assert match["verdict"] == ("met" if met else "MISSED"), (record.name, text)
 
 
 def _results(folder: Path, facts: dict[str, str]) -> Path:
@@ -107,18 +124,36 @@ def test_a_malformed_record_is_reported_not_raised(tmp_path: Path, content: str)
     assert figure.problem and "bench.json" in figure.problem and figure.measured is None
 
 
-def test_the_goal_table_lists_every_stated_goal_with_its_run(tmp_path: Path) -> None:
+def test_the_goal_table_lists_every_goal_with_its_run(tmp_path: Path) -> None:
     from benchmarks.harness import goal
-    from benchmarks.run_all import goal_table
+    from benchmarks.run_all import GOALS, goal_table
 
     prov = {k: f"{k}-value" for k in PROVENANCE}
-    (tmp_path / "a.json").write_text(json.dumps({"provenance": prov, "facts": {
-        "goal": goal("the demo", 91.0, 90, "s"), "goal_b": goal("the check", 0.5, 1, "ms"),
+    demo = goal("the demo", 91.0, 90, "s", runs=3, cores=2)
+    (tmp_path / "dubins_end_to_end.json").write_text(json.dumps({"provenance": prov, "facts": {
+        "goal": demo, "goal_extra": goal("more | less", 0.5, 1, "ms", runs=3),
         "speed": "not a goal"}}))
-    (tmp_path / "b.json").write_text("{not json")
-    table = goal_table(tmp_path)
-    rows = table.splitlines()[2:]
-    assert rows[0] == ("| the demo | at most 90 s; measured 91 s (median): MISSED | a.json | "
+    (tmp_path / "training.json").write_text("{not json")
+    (tmp_path / "checker.json").write_text(json.dumps({"provenance": prov, "facts": {
+        "goal": 1.0}}))
+    (tmp_path / "run_all.json").write_text(json.dumps({"provenance": prov, "facts": {
+        "goals_old": demo}}))
+    rows = goal_table(tmp_path).splitlines()[2:]
+    assert len(rows) == len(GOALS) + 1  # run_all's own record is not read
+    assert rows[0] == (f"| the demo | {demo[len('the demo: '):]} | dubins_end_to_end.json | "
                        "commit-value | date-value |")
-    assert rows[1].startswith("| the check | at most 1 ms; measured 0.5 ms (median): met |")
-    assert "unreadable" in rows[2] and "b.json" in rows[2] and len(rows) == 3
+    assert "MISSED" in rows[0] or "not judged" in rows[0]
+    assert rows[1].startswith("| training.goal | unreadable (JSONDecodeError) |")
+    assert rows[2].startswith("| checker.goal | not a goal: 1.0 |")
+    assert all("| not measured (no results file) |" in r for r in rows[3:len(GOALS)])
+    assert rows[-1].startswith("| more \\| less | at most 1 ms; measured 0.5 ms")
+
+
+def test_a_goal_prints_a_figure_that_agrees_with_its_verdict() -> None:
+    from benchmarks.harness import GOAL, goal
+
+    for measured, limit in ((90.04, 90), (1.1549, 1.15), (1.0004, 1), (0.9996, 1), (90, 90)):
+        match = GOAL.match(goal("x", measured, limit, "s", runs=3, cores=2))
+        assert match and (float(match["measured"]) <= limit) == (measured <= limit)
+    assert "not judged (only 1 run)" in goal("x", 1, 2, "s", runs=1, cores=2)
+    assert "not judged (--quick)" in goal("x", 1, 2, "s", runs=3, cores=2, void="--quick")
