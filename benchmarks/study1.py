@@ -18,11 +18,12 @@ the Dubins reach-avoid workspace (specs/dubins.toml, "F[0,40] goal & G[0,40] !ob
    seed for every controller) for the planner, the network and the expert, empirical
    satisfaction with 95% Clopper-Pearson intervals, V̂_0 of the plan at those cells, and
    a figure (planner above, imitation network below, per architecture).
-6. Issue 22 (why Alg. 6 does worse from those states): for I in ``--nearest`` and
-   I = M = 240 (the full Σ̂), the DP over the rows alone (no library): V̂_0 at the
-   falsifying cells, 100 runs of its policy with each partition's centre controller
-   u = ct(P) [x; 1] (what Σ̂ assumes; no training), and at how many of those cells the
-   full Σ̂'s first choice Γ̂_0 is among the I partitions the 2x64 network selects.
+6. Issue 22 (why Alg. 6 does worse from those states): for I in ``--nearest`` (rows
+   selected by the 2x64 network, and by the 3x128 one) and I = M = 240 (the full Σ̂),
+   the DP over the rows alone (no library): V̂_0 at the falsifying cells, 100 runs of
+   its policy with each partition's centre controller u = ct(P) [x; 1] (what Σ̂ assumes;
+   no training), and at how many of those cells the full Σ̂'s first choice Γ̂_0 is among
+   the I partitions kept.
 
 Writes benchmarks/results/study1.md/.json/.png and study1_nearest.md/.json.
 
@@ -79,6 +80,7 @@ ARCHS = ((10, 10), (64, 64), (128, 128, 128))
 SAFETY = "G[0,40] !obs"
 REPEATS = 100
 SEED = 11  # the noise of every controller's runs from the falsifying states
+PAPER = "2x64"  # the imitation network of the Alg. 6 planners (the paper's configuration)
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,8 +133,9 @@ class CentrePlanner:
 
 @dataclass(frozen=True)
 class Model:
-    """The DP over Σ̂'s rows for one I (I = M: every row)."""
+    """The DP over Σ̂'s rows for one I (I = M: every row) of one Alg. 6 network."""
 
+    reference: str  # the imitation network that selects the rows ("-": every row)
     count: int
     parts: dict[int, list[int]] | None  # None: every partition
     result: DPResult
@@ -216,22 +219,23 @@ def _planner(task: Task, work: Path, net_path: Path, args: argparse.Namespace,
     return ComposedPlanner(verified, library, task.state_grid, transfer), transfer
 
 
-def _models(task: Task, net: ReluNetwork, counts: list[int],
+def _models(task: Task, nets: dict[str, ReluNetwork], counts: list[int],
             timings: dict[str, float]) -> list[Model]:
-    """The DP over Σ̂'s rows for each I of ``counts`` (Alg. 6 with ``net``) and over all."""
+    """The DP over Σ̂'s rows for each I of ``counts`` (Alg. 6 with each of ``nets``) and
+    over all rows (last)."""
     start = time.perf_counter()
     grid, ctrl = task.state_grid, task.controller_grid
     full, dfa = build_mdp(task), task_dfa(task)
     labels = task.labelling.cell_letter
     succ = label_successors(dfa, labels)
     final = np.isin(np.arange(dfa.n_states), list(dfa.accepting))
+    cases = [(name, net, count) for count in counts for name, net in nets.items()]
     out = []
-    for count in [*counts, ctrl.n_partitions]:
-        parts = None if count == ctrl.n_partitions else nearest_partitions(net, grid, ctrl,
-                                                                           count)
+    for name, net, count in [*cases, ("-", None, ctrl.n_partitions)]:
+        parts = None if net is None else nearest_partitions(net, grid, ctrl, count)
         mdp = full if parts is None else full.restricted(parts)
         result = dp_plan(mdp, dfa, labels, task.horizon)
-        out.append(Model(count, parts, result, CentrePlanner(
+        out.append(Model(name, count, parts, result, CentrePlanner(
             grid, ctrl.all_centers(), result.policy, succ, dfa.initial, final)))
     timings["Σ̂ and the DP for each I (diagnosis)"] = time.perf_counter() - start
     return out
@@ -257,9 +261,9 @@ def _diagnosis(task: Task, arch: str, states: np.ndarray, models: list[Model],
         kept = len(cells) if model.parts is None else \
             sum(int(b in model.parts[q]) for q, b in zip(cells.tolist(), best.tolist(),
                                                          strict=True))
-        runtime = planners.get(model.count)
+        runtime = planners.get(model.count) if model.reference in (PAPER, "-") else None
         planned = runtime[0].plan.start_values(cells) if runtime else np.zeros(0)
-        rows.append([arch, f"{model.count}", f"{kept}/{len(cells)}",
+        rows.append([arch, model.reference, f"{model.count}", f"{kept}/{len(cells)}",
                      _span(model.result.values[cells, s0]),
                      _rate(_success(_runs(task, model.controller, states))),
                      _span(planned),
@@ -301,7 +305,8 @@ def main() -> int:
         planners = {parts: _planner(task, work, nets[1][2], args, timings, None)}
         for i in args.nearest:
             planners[i] = _planner(task, work, nets[1][2], args, timings, i)
-        models = _models(task, nets[1][1].network, args.nearest, timings)
+        models = _models(task, {_arch(h): r.network for h, r, *_ in nets[1:]}, args.nearest,
+                         timings)
         first = args.nearest[0]
         rows, sweep, top, bottom = [], [], [], []
         for hidden, result, _, baseline, found in nets:
@@ -364,14 +369,17 @@ def main() -> int:
          columns, rows, notes, started, facts={"table": _markdown(columns, rows)},
          repeats=f"{REPEATS} runs per falsifying state, one study run",
          threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
-    sweep_columns = ["falsifying states of", "Σ̂ rows per cell (I)",
+    sweep_columns = ["falsifying states of", "Alg. 6 network", "Σ̂ rows per cell (I)",
                      "cells where full Σ̂'s Γ̂_0 is among the I", "V̂_0 of the rows min / mean",
                      "centre controllers from them", "V̂_0 of the plan min / mean",
                      "verified planner from them"]
     emit("study1_nearest", "Study 1, issue 22: the planner from the falsifying states by "
          "Alg. 6's I (I = 240: the full Σ̂)", sweep_columns, sweep,
-         ["Σ̂ rows: the DP over the Alg. 6 rows (the 2x64 network's I nearest partitions "
-          "per cell) alone, before any library; its V̂_0 at the falsifying cells",
+         ["Σ̂ rows: the DP over the Alg. 6 rows (the I partitions per cell nearest the "
+          "action of the Alg. 6 network, 2x64 as in the paper, or 3x128; '-': all 240) "
+          "alone, before any library; its V̂_0 at the falsifying cells",
+          "verified planner: only for the 2x64 network's rows and the full Σ̂ (the 3x128 "
+          "rows are a diagnosis of the DP alone)",
           "centre controllers: that DP's policy applying u = ct(P) [x; 1] of the partition "
           "it selects (what Σ̂ assumes; no network, nothing certified)",
           "plan / verified planner: train --pairs used, plan over the verified networks, the "
