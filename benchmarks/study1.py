@@ -276,6 +276,32 @@ def _markdown(columns: list[str], rows: list[list[str]]) -> str:
     return "\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows])
 
 
+def _main_facts(rows: list[list[str]], expert: str) -> dict[str, str]:
+    """README's figures from the main table, by network (its falsifying states)."""
+    facts = {"expert": expert}
+    for row in rows:
+        facts |= {f"expert_{row[0]}": row[7], f"imitation_{row[0]}": row[8],
+                  f"planner_full_{row[0]}": row[9], f"planner_alg6_{row[0]}": row[11]}
+    return facts
+
+
+def _sweep_facts(rows: list[list[str]]) -> dict[str, str]:
+    """README's figures from the I sweep: each cell by (states, network, I), and the range
+    over the three sets of falsifying states of each rate."""
+    facts: dict[str, str] = {}
+    spread: dict[str, list[float]] = {}
+    for arch, ref, count, kept, v0, centre, _, verified in rows:
+        tag = f"{'all' if ref == '-' else ref}_{count}"
+        facts |= {f"kept_{arch}_{tag}": kept, f"v0_{arch}_{tag}": v0,
+                  f"centre_{arch}_{tag}": centre, f"verified_{arch}_{tag}": verified}
+        for name, rate in (("centre", centre), ("verified", verified)):
+            if rate != "-":
+                spread.setdefault(f"{name}_range_{tag}", []).append(
+                    float(rate.split("= ")[1].split()[0]))
+    facts |= {k: f"{min(v):.3f}-{max(v):.3f}" for k, v in spread.items()}
+    return facts
+
+
 def _nearest(text: str) -> list[int]:
     return sorted({int(v) for v in text.split(",") if v.strip()})
 
@@ -366,7 +392,9 @@ def main() -> int:
                "V̂_0 (full) min / mean", f"planner (Alg. 6, I = {first}) from them",
                f"V̂_0 (Alg. 6, I = {first}) min / mean"]
     emit("study1", "Study 1: imitation networks vs the neurosymbolic planner (Dubins)",
-         columns, rows, notes, started, facts={"table": _markdown(columns, rows)},
+         columns, rows, notes, started,
+         facts={"table": _markdown(columns, rows),
+                **_main_facts(rows, f"{int(runs.success.sum())}/{len(runs.success)}")},
          repeats=f"{REPEATS} runs per falsifying state, one study run",
          threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
     sweep_columns = ["falsifying states of", "Alg. 6 network", "Σ̂ rows per cell (I)",
@@ -388,7 +416,7 @@ def main() -> int:
           "95% Clopper-Pearson intervals",
           "Γ̂_0 among the I: at how many falsifying cells the full Σ̂'s step-0 choice is one "
           "of the I partitions Alg. 6 keeps"],
-         started, facts={"table": _markdown(sweep_columns, sweep)},
+         started, facts={"table": _markdown(sweep_columns, sweep), **_sweep_facts(sweep)},
          repeats=f"{REPEATS} runs per falsifying state, one study run",
          threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
     return 0
