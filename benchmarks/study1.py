@@ -150,6 +150,24 @@ def _rate(success: np.ndarray | None) -> str:
     return f"{wins}/{total} = {wins / total:.3f} [{low:.3f}, {high:.3f}]"
 
 
+def _causes(task: Task, runs: Runs | None) -> str:
+    """The failed runs as 'obstacle / left X / timed out': a run that entered a region the
+    formula avoids (true labels), else one that stopped before step H (it left X), else
+    one that did not reach the goal within H steps."""
+    if runs is None:
+        return "-"
+    traj = runs.trajectories[~runs.success]
+    regions = task.regions()
+    hit = np.zeros(traj.shape[:2], dtype=bool)
+    for name, kind in task.labelling.polarity:
+        for box in regions[name] if kind == "negative" else ():
+            hit |= box.contains_points(traj.reshape(-1, task.n)).reshape(hit.shape)
+    collided = hit.any(axis=1)
+    early = np.isfinite(traj[:, :, 0]).sum(axis=1) - 1 < task.horizon
+    return f"{int(collided.sum())} / {int((early & ~collided).sum())} / " \
+           f"{int((~early & ~collided).sum())}"
+
+
 def _span(values: np.ndarray) -> str:
     return f"{values.min():.4f} / {values.mean():.4f}" if len(values) else "-"
 
@@ -263,11 +281,12 @@ def _diagnosis(task: Task, arch: str, states: np.ndarray, models: list[Model],
                                                          strict=True))
         runtime = planners.get(model.count) if model.reference in (PAPER, "-") else None
         planned = runtime[0].plan.start_values(cells) if runtime else np.zeros(0)
+        centre = _runs(task, model.controller, states)
+        verified = _runs(task, runtime[0], states) if runtime else None
         rows.append([arch, model.reference, f"{model.count}", f"{kept}/{len(cells)}",
-                     _span(model.result.values[cells, s0]),
-                     _rate(_success(_runs(task, model.controller, states))),
-                     _span(planned),
-                     _rate(_success(_runs(task, runtime[0], states))) if runtime else "-"])
+                     _span(model.result.values[cells, s0]), _rate(_success(centre)),
+                     _causes(task, centre), _span(planned), _rate(_success(verified)),
+                     _causes(task, verified)])
     return rows
 
 
@@ -281,7 +300,7 @@ def _main_facts(rows: list[list[str]], expert: str) -> dict[str, str]:
     facts = {"expert": expert}
     for row in rows:
         facts |= {f"expert_{row[0]}": row[7], f"imitation_{row[0]}": row[8],
-                  f"planner_full_{row[0]}": row[9], f"planner_alg6_{row[0]}": row[11]}
+                  f"planner_full_{row[0]}": row[10], f"planner_alg6_{row[0]}": row[12]}
     return facts
 
 
@@ -290,7 +309,7 @@ def _sweep_facts(rows: list[list[str]]) -> dict[str, str]:
     over the three sets of falsifying states of each rate."""
     facts: dict[str, str] = {}
     spread: dict[str, list[float]] = {}
-    for arch, ref, count, kept, v0, centre, _, verified in rows:
+    for arch, ref, count, kept, v0, centre, _, _, verified, _ in rows:
         tag = f"{'all' if ref == '-' else ref}_{count}"
         facts |= {f"kept_{arch}_{tag}": kept, f"v0_{arch}_{tag}": v0,
                   f"centre_{arch}_{tag}": centre, f"verified_{arch}_{tag}": verified}
@@ -351,7 +370,7 @@ def main() -> int:
                                f"{found.seconds:.0f} s)", f"{found.lowest:.3f}",
                          f"{demos:,}", _rate(_success(_runs(task, ExpertController(expert),
                                                                states))),
-                         _rate(_success(noisy)), _rate(_success(full)),
+                         _rate(_success(noisy)), _causes(task, noisy), _rate(_success(full)),
                          _span(planners[parts][0].plan.start_values(cells)),
                          _rate(_success(sub)),
                          _span(planners[first][0].plan.start_values(cells))])
@@ -388,7 +407,8 @@ def main() -> int:
              *[f"time: {k}: {v:.1f} s" for k, v in timings.items()]]
     columns = ["network", "val MSE", "imitation, random X0", "first collision s",
                "falsifying states", "lowest robustness", "demo rows in their cells",
-               "expert from them", "imitation from them", "planner (full Σ̂) from them",
+               "expert from them", "imitation from them",
+               "imitation failures: obstacle / left X / timed out", "planner (full Σ̂) from them",
                "V̂_0 (full) min / mean", f"planner (Alg. 6, I = {first}) from them",
                f"V̂_0 (Alg. 6, I = {first}) min / mean"]
     emit("study1", "Study 1: imitation networks vs the neurosymbolic planner (Dubins)",
@@ -399,8 +419,8 @@ def main() -> int:
          threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
     sweep_columns = ["falsifying states of", "Alg. 6 network", "Σ̂ rows per cell (I)",
                      "cells where full Σ̂'s Γ̂_0 is among the I", "V̂_0 of the rows min / mean",
-                     "centre controllers from them", "V̂_0 of the plan min / mean",
-                     "verified planner from them"]
+                     "centre controllers from them", "their failures", "V̂_0 of the plan "
+                     "min / mean", "verified planner from them", "its failures"]
     emit("study1_nearest", "Study 1, issue 22: the planner from the falsifying states by "
          "Alg. 6's I (I = 240: the full Σ̂)", sweep_columns, sweep,
          ["Σ̂ rows: the DP over the Alg. 6 rows (the I partitions per cell nearest the "
@@ -415,7 +435,9 @@ def main() -> int:
           f"{REPEATS} runs per falsifying state on the true kernel, noise seed {SEED}, "
           "95% Clopper-Pearson intervals",
           "Γ̂_0 among the I: at how many falsifying cells the full Σ̂'s step-0 choice is one "
-          "of the I partitions Alg. 6 keeps"],
+          "of the I partitions Alg. 6 keeps",
+          "failures: obstacle / left X / timed out -- runs that entered an obstacle (true "
+          "labels), else stopped before step H (left X), else missed the goal within H"],
          started, facts={"table": _markdown(sweep_columns, sweep), **_sweep_facts(sweep)},
          repeats=f"{REPEATS} runs per falsifying state, one study run",
          threads=f"train / plan --workers {args.workers}; torch and BLAS defaults")
