@@ -52,6 +52,7 @@ PARTS = (
     Part("tables", ("tables.py",), ("stormpy",)),
     Part("training", ("training.py",), ("stable_baselines3",)),
     Part("distributed", ("distributed.py",), ("dask",)),  # not benchmarks/distributed.py
+    Part("study1", ("study1.py", "--nearest", "25,50,100")),
     Part("study2", ("study2.py",)),
     Part("study3", ("study3.py",)),
     # 17 minutes on 2 cores (PPO to its plateau, then the planner on five workspaces):
