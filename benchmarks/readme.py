@@ -1,9 +1,10 @@
-"""Regenerate README.md's measured figures from ``benchmarks/results/*.json``.
+"""Regenerate the measured figures of README.md and docs/*.md from
+``benchmarks/results/*.json``.
 
-    python -m benchmarks.readme            # rewrite README.md (atomically)
+    python -m benchmarks.readme            # rewrite the documents (each atomically)
     python -m benchmarks.readme --check    # exit 1, listing every figure that differs
 
-README.md carries no measured number by hand.  Each one sits between two markers::
+README.md and docs/ carry no measured number by hand.  Each one sits between two markers::
 
     <!-- results NAME.KEY -->142 s<!-- /results -->
 
@@ -24,6 +25,8 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 README = ROOT / "README.md"
+#: The documents whose figures come from the results files.
+DOCUMENTS = (README, *sorted((ROOT / "docs").glob("*.md")))
 MARK = re.compile(r"<!-- results (?P<name>[a-z0-9_]+)\.(?P<key>[a-z0-9_]+) -->"
                   r"(?P<body>.*?)<!-- /results -->", re.S)
 PROVENANCE = ("commit", "date", "machine", "load_before", "load_after", "command",
@@ -105,17 +108,25 @@ def main() -> int:
     parser.add_argument("--check", action="store_true",
                         help="change nothing; exit 1 when a figure differs from its file")
     args = parser.parse_args()
-    text = README.read_text()
+    status = 0
+    for document in DOCUMENTS:
+        status = max(status, _update(document, args.check))
+    return status
+
+
+def _update(document: Path, check: bool) -> int:
+    """Report (and unless ``check``, fix) the figures of one document; its exit status."""
+    text, where = document.read_text(), document.relative_to(ROOT)
     bad = [f for f in figures(text) if f.problem or f.shown != f.measured]
     for f in bad:
-        why = f.problem or f"README shows {f.shown.strip()!r}, the file {f.measured!r}"
-        print(f"README.md:{f.line}: {f.name}.{f.key}: {why}")
-    if args.check or any(f.problem for f in bad):
+        why = f.problem or f"it shows {f.shown.strip()!r}, the file {f.measured!r}"
+        print(f"{where}:{f.line}: {f.name}.{f.key}: {why}")
+    if check or any(f.problem for f in bad):
         return 1 if bad else 0
-    tmp = README.with_name(".README.md.tmp")
+    tmp = document.with_name(f".{document.name}.tmp")
     tmp.write_text(render(text))
-    tmp.replace(README)
-    print(f"README.md: {len(bad)} figure(s) updated from benchmarks/results/")
+    tmp.replace(document)
+    print(f"{where}: {len(bad)} figure(s) updated from benchmarks/results/")
     return 0
 
 

@@ -1,4 +1,4 @@
-"""README.md's measured figures are the results files' (benchmarks/readme.py)."""
+"""README.md's and docs/'s measured figures are the results files' (benchmarks/readme.py)."""
 
 from __future__ import annotations
 
@@ -12,16 +12,17 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.readme import MARK, PROVENANCE, figures, render  # noqa: E402
+from benchmarks.readme import DOCUMENTS, MARK, PROVENANCE, figures, render  # noqa: E402
 
 README = (ROOT / "README.md").read_text()
+TEXTS = {str(path.relative_to(ROOT)): path.read_text() for path in DOCUMENTS}
 #: What a measured figure looks like: a duration, a speed-up or a Clopper-Pearson interval.
 MEASURED = re.compile(r"\b\d+(?:[.,]\d+)?(?:-\d+(?:\.\d+)?)? ?(?:s|ms|µs|min|minutes?|"
                       r"seconds?|hours?|h|%|x|×)(?![\w(]| ?\d)"
                       r"|\[0\.\d{2,}, [01]\.\d{2,}\]|\bhalf the time\b")
 #: Numbers with those shapes that are settings, not measurements.
 SETTINGS = ("for 30 s", "45 minutes", "45-minute", "99%", "(10%)", "goal: at most 10 s",
-            "at least 3x")
+            "at least 3x", "within 1.15x", "a 95%")
 
 
 def _unmarked(text: str) -> str:
@@ -31,25 +32,31 @@ def _unmarked(text: str) -> str:
     return re.sub(r"`[^`\n]*`", "", text)
 
 
-def test_every_marked_figure_is_its_results_file() -> None:
-    found = figures(README)
-    assert found, "README.md quotes no results file"
-    bad = [f"README.md:{f.line} {f.name}.{f.key}: {f.problem or 'differs'}" for f in found
-           if f.problem or f.shown != f.measured]
+def test_readme_and_docs_quote_results_files() -> None:
+    assert figures(README), "README.md quotes no results file"
+    assert set(TEXTS) >= {"README.md", "docs/guarantees.md"}
+
+
+@pytest.mark.parametrize("name", sorted(TEXTS))
+def test_every_marked_figure_is_its_results_file(name: str) -> None:
+    bad = [f"{name}:{f.line} {f.name}.{f.key}: {f.problem or 'differs'}"
+           for f in figures(TEXTS[name]) if f.problem or f.shown != f.measured]
     assert not bad, "run `python -m benchmarks.readme`:\n" + "\n".join(bad)
 
 
-def test_every_results_comment_is_a_marker() -> None:
+@pytest.mark.parametrize("name", sorted(TEXTS))
+def test_every_results_comment_is_a_marker(name: str) -> None:
     """A mistyped marker would render as sourced while nothing checks it."""
-    prose = re.sub(r"`[^`\n]*`", "", re.sub(r"```.*?```", "", README, flags=re.S))
+    prose = re.sub(r"`[^`\n]*`", "", re.sub(r"```.*?```", "", TEXTS[name], flags=re.S))
     comments = re.findall(r"<!--.*?-->", prose, flags=re.S)
     loose = [c for c in comments if "result" in c.lower()
              and not re.fullmatch(r"<!-- results [a-z0-9_]+\.[a-z0-9_]+ -->|<!-- /results -->", c)]
     assert not loose, loose
 
 
-def test_no_measured_number_outside_the_markers() -> None:
-    text = _unmarked(README)
+@pytest.mark.parametrize("name", sorted(TEXTS))
+def test_no_measured_number_outside_the_markers(name: str) -> None:
+    text = _unmarked(TEXTS[name])
     for setting in SETTINGS:
         text = text.replace(setting, "")
     hits = [m.group(0) for m in MEASURED.finditer(text)]
@@ -60,7 +67,7 @@ def test_every_results_file_carries_its_provenance() -> None:
     folder = ROOT / "benchmarks" / "results"
     stems = sorted({p.stem for p in folder.glob("*.md")} | {p.stem for p in folder.glob("*.json")})
     assert stems
-    quoted = {f.name for f in figures(README)}
+    quoted = {f.name for text in TEXTS.values() for f in figures(text)}
     for stem in stems:
         table, record = folder / f"{stem}.md", folder / f"{stem}.json"
         assert record.exists(), f"{table.name} has no {record.name} (provenance)"
