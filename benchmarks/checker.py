@@ -1,10 +1,11 @@
 """Exact checker benchmark (issue 15, item 3): the Study-2 certificate, ms per entry.
 
 Builds the 658-network Study-2 library (random 3-6-1 networks on Dubins cells, projected
-and certified by ``check-library``), then checks its certificate in this process, one
-entry after the other, with today's checker and with the baseline -- the checker as it
+and certified by ``check-library``), then checks its certificate, one entry after the
+other, with today's checker and with the baseline -- the checker as it
 was before the integer rewrite (commit dc16fc2, ``Fraction`` arithmetic), loaded from git
-into a temporary package -- alternated run by run, min / median of --repeats runs each.
+into a temporary package.  Each checker runs alone in a fresh process of its own
+(today's first, then the baseline), --repeats checks one after the other, min / median.
 Verdicts must agree.
 
 "ms per entry" is the checker's own exact time per entry (``seconds_exact``: witnesses,
@@ -22,12 +23,12 @@ Run:  python benchmarks/checker.py [--repeats 3]
 from __future__ import annotations
 
 import argparse
-import importlib
+import json
+import os
 import statistics
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +41,7 @@ TARGET_MS = 1.0
 sys.path.insert(0, str(ROOT / "benchmarks"))
 sys.path.insert(0, str(ROOT))  # this checkout's nsverify, not an installed one
 
-from harness import Timing, emit, goal, limit_threads, load, ratio  # noqa: E402
+from harness import Timing, child, emit, goal, limit_threads, load, ratio  # noqa: E402
 
 
 def _library(folder: Path) -> Path:
@@ -57,12 +58,12 @@ def _library(folder: Path) -> Path:
                  spec_sha256=task.sha256)
     subprocess.run([sys.executable, "-m", "nsverify", "check-library", str(folder / "lib"),
                     "--spec", str(SPEC), "--project", "-o", str(folder / "fixed"),
-                    "--workers", "2"], check=True, capture_output=True)
+                    "--workers", "2"], check=True, capture_output=True, **child())
     return folder / "fixed"
 
 
-def _baseline(folder: Path) -> Any:
-    """The checker of commit BASELINE as the importable package ``baseline_checker``."""
+def _baseline(folder: Path) -> None:
+    """The checker of commit BASELINE as the package ``folder/baseline_checker``."""
     package = folder / "baseline_checker"
     package.mkdir()
     names = subprocess.run(["git", "ls-tree", "--name-only", f"{BASELINE}:nsverify/checker"],
@@ -71,8 +72,33 @@ def _baseline(folder: Path) -> Any:
         text = subprocess.run(["git", "show", f"{BASELINE}:nsverify/checker/{name}"], cwd=ROOT,
                               capture_output=True, text=True, check=True).stdout
         (package / name).write_text(text.replace("nsverify.checker", "baseline_checker"))
-    sys.path.insert(0, str(folder))
-    return importlib.import_module("baseline_checker")
+
+
+#: One checker alone in a fresh process: ``repeats`` checks of the certificate, one after
+#: the other; per run its wall time, each entry's exact seconds, and the verdicts.
+_ALONE = """
+import json, sys, time
+from importlib import import_module
+check = import_module(sys.argv[1]).check_certificate
+runs = []
+for _ in range(int(sys.argv[4])):
+    start = time.perf_counter()
+    report = check(sys.argv[2], sys.argv[3])
+    runs.append({"wall": time.perf_counter() - start,
+                 "exact": [e.seconds_exact for e in report.entries],
+                 "verdicts": [[e.q, e.P, e.verified] for e in report.entries]})
+print(json.dumps(runs))
+"""
+
+
+def _alone(module: str, folder: Path, cert: Path, lib: Path, repeats: int) -> list[Any]:
+    """The runs of :data:`_ALONE` for the checker ``module`` (this checkout's, or the
+    baseline package in ``folder``)."""
+    run = child()
+    run["env"]["PYTHONPATH"] = f"{run['env']['PYTHONPATH']}{os.pathsep}{folder}"
+    out = subprocess.run([sys.executable, "-c", _ALONE, module, str(cert), str(lib),
+                          str(repeats)], capture_output=True, text=True, check=True, **run)
+    return list(json.loads(out.stdout))
 
 
 def _timing(values: list[float]) -> Timing:
@@ -84,33 +110,24 @@ def main() -> int:
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args()
     threads = limit_threads(1)
-    import nsverify.checker as today
-
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         lib = _library(folder)
         cert = lib / "certificate.json"
         size = cert.stat().st_size / 2**20
-        checkers = {"baseline": _baseline(folder), "today": today}
-        walls: dict[str, list[float]] = {k: [] for k in checkers}
-        per_entry: dict[str, list[float]] = {k: [] for k in checkers}
-        fastest: dict[str, list[float]] = {}
-        verdicts: dict[str, list[tuple[int, int, bool]]] = {}
+        _baseline(folder)
         before = load()
-        for _ in range(max(args.repeats, 1)):  # alternated, so both see the same load
-            for name, check in checkers.items():
-                start = time.perf_counter()
-                report = check.check_certificate(cert, lib)
-                walls[name].append(time.perf_counter() - start)
-                entries = report.entries
-                per_entry[name].append(sum(e.seconds_exact for e in entries) / len(entries) * 1e3)
-                fastest[name] = [min(a, e.seconds_exact) for a, e in
-                                 zip(fastest.get(name, [np.inf] * len(entries)), entries,
-                                     strict=True)]
-                verdicts[name] = [(e.q, e.P, e.verified) for e in entries]
+        runs = {name: _alone(module, folder, cert, lib, max(args.repeats, 1))
+                for name, module in (("today", "nsverify.checker"),
+                                     ("baseline", "baseline_checker"))}
         after = load()
+    walls = {k: [r["wall"] for r in v] for k, v in runs.items()}
+    per_entry = {k: [float(np.mean(r["exact"])) * 1e3 for r in v] for k, v in runs.items()}
+    fastest = {k: np.min([r["exact"] for r in v], axis=0) for k, v in runs.items()}
+    verdicts = {k: [tuple(x) for x in v[-1]["verdicts"]] for k, v in runs.items()}
     count = len(verdicts["today"])
-    agree = verdicts["baseline"] == verdicts["today"] and all(v for *_, v in verdicts["today"])
+    agree = all(r["verdicts"] == v[-1]["verdicts"] for v in runs.values() for r in v) and \
+        verdicts["baseline"] == verdicts["today"] and all(v for *_, v in verdicts["today"])
     ms = {k: _timing(v) for k, v in per_entry.items()}
     best = {k: float(np.mean(v)) * 1e3 for k, v in fastest.items()}
     wall = {k: _timing(v) for k, v in walls.items()}
@@ -137,7 +154,8 @@ def main() -> int:
                                      "exact ms/entry, fastest per entry",
                                      "exact ms/entry, run means (min / median)", "speed-up",
                                      "verdicts agree"), rows,
-         [f"alternated run by run; {before} at the start, {after} at the end",
+         [f"each checker alone in a fresh process, its {args.repeats} runs one after the "
+          f"other (today's, then the baseline's); {before} at the start, {after} at the end",
           f"target: <= {TARGET_MS:g} ms per entry (exact, including the split-tree proofs and "
           "the float64 error bound)"],
          facts=facts, threads=threads, repeats=args.repeats)

@@ -42,6 +42,11 @@ from typing import Any
 
 RESULTS = Path(__file__).resolve().parent / "results"
 ROOT = RESULTS.parents[1]
+# A benchmark measures this checkout's nsverify, never an installed copy (an editable
+# install may point at another checkout): importing the harness puts ROOT first, and
+# :func:`commit` flags a run whose nsverify was imported from elsewhere all the same.
+if str(ROOT) not in sys.path[:1]:
+    sys.path.insert(0, str(ROOT))
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
                     "NUMBA_NUM_THREADS")
 STARTED = time.strftime("%Y-%m-%d %H:%M:%S %Z")
