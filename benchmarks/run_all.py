@@ -181,7 +181,7 @@ def _run_parts(parts: list[Part], whole: bool) -> int:
         emit("run_all", "All benchmarks, one after the other",
              ["part", "command", "exit", "seconds", "missing peers"], rows,
              [note, "performance goals, from the results files' facts named goal...:", goals],
-             facts={"total": f"{total / 60:.0f} min ({note})", "performance_goals": goals},
+             facts={"total": note, "performance_goals": goals},
              repeats=1)
     print(goals)
     print(note)
