@@ -25,8 +25,11 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from harness import ROOT, emit
+try:  # imported as benchmarks.run_all (tests): leave sys.path alone, or a process the
+    from benchmarks.harness import GOAL, ROOT, emit  # importer spawns finds our distributed.py
+except ImportError:  # run as a script
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from harness import GOAL, ROOT, emit
 
 BUDGET_S = 45 * 60
 
@@ -102,8 +105,6 @@ def goal_table(results: Path = ROOT / "benchmarks" / "results") -> str:
     fact a results file states (``run_all.json`` itself excepted), each with the commit
     and date of the run that measured it; a goal that is missing, unreadable or not in
     :func:`harness.goal`'s form says so rather than vanishing."""
-    from harness import GOAL
-
     records = {p.stem: _record(p) for p in sorted(results.glob("*.json")) if p.stem != "run_all"}
     wanted = list(GOALS) + sorted((name, key) for name, rec in records.items()
                                   if not isinstance(rec, str) for key in rec[0]

@@ -22,7 +22,8 @@ MEASURED = re.compile(r"\b\d+(?:[.,]\d+)?(?:-\d+(?:\.\d+)?)? ?(?:s|ms|µs|min|mi
                       r"|\[0\.\d{2,}, [01]\.\d{2,}\]|\bhalf the time\b")
 #: Numbers with those shapes that are settings, not measurements.
 SETTINGS = ("for 30 s", "45 minutes", "45-minute", "99%", "(10%)", "goal: at most 10 s",
-            "at least 3x", "within 1.15x", "a 95%")
+            "at least 3x", "within 1.15x", "a 95%",
+            "2.5 x the matrix")
 
 
 def _unmarked(text: str) -> str:
@@ -164,3 +165,13 @@ def test_a_goal_prints_a_figure_that_agrees_with_its_verdict() -> None:
         assert match and (float(match["measured"]) <= limit) == (measured <= limit)
     assert "not judged (only 1 run)" in goal("x", 1, 2, "s", runs=1, cores=2)
     assert "not judged (--quick)" in goal("x", 1, 2, "s", runs=3, cores=2, void="--quick")
+
+
+def test_importing_the_benchmarks_leaves_the_path_alone() -> None:
+    """A benchmark folder on sys.path would hand spawned processes (Dask's workers) our
+    benchmarks/distributed.py instead of Dask's distributed package."""
+    folder = str(ROOT / "benchmarks")
+    import benchmarks.harness
+    import benchmarks.run_all  # noqa: F401
+
+    assert folder not in [str(Path(p or ".").resolve()) for p in sys.path]
