@@ -28,7 +28,6 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
-import statistics
 import subprocess
 import sys
 import tarfile
@@ -126,7 +125,7 @@ def main() -> int:
     assert isinstance(stages, dict)
     per_ms = {k: v / COUNT * 1e3 for k, v in stages.items()}
     serial_ms = sum(per_ms[k] for k in ("enumerate", "project", "certify", "proof"))
-    timing = {name: Timing(min(v), statistics.median(v), len(v)) for name, v in walls.items()}
+    timing = {name: Timing.of(v) for name, v in walls.items()}
     today = timing["today"]
     rows = []
     for name, t in timing.items():

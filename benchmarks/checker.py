@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -39,7 +38,6 @@ SPEC = ROOT / "specs" / "dubins.toml"
 BASELINE = "dc16fc2"
 TARGET_MS = 1.0
 sys.path.insert(0, str(ROOT / "benchmarks"))
-sys.path.insert(0, str(ROOT))  # this checkout's nsverify, not an installed one
 
 from harness import Timing, child, emit, goal, limit_threads, load, ratio  # noqa: E402
 
@@ -101,9 +99,6 @@ def _alone(module: str, folder: Path, cert: Path, lib: Path, repeats: int) -> li
     return list(json.loads(out.stdout))
 
 
-def _timing(values: list[float]) -> Timing:
-    return Timing(min(values), statistics.median(values), len(values))
-
 
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -128,9 +123,9 @@ def main() -> int:
     count = len(verdicts["today"])
     agree = all(r["verdicts"] == v[-1]["verdicts"] for v in runs.values() for r in v) and \
         verdicts["baseline"] == verdicts["today"] and all(v for *_, v in verdicts["today"])
-    ms = {k: _timing(v) for k, v in per_entry.items()}
+    ms = {k: Timing.of(v) for k, v in per_entry.items()}
     best = {k: float(np.mean(v)) * 1e3 for k, v in fastest.items()}
-    wall = {k: _timing(v) for k, v in walls.items()}
+    wall = {k: Timing.of(v) for k, v in walls.items()}
     rows = [(f"baseline ({BASELINE}, Fraction)", wall["baseline"].text(),
              f"{best['baseline']:.3f}", ms["baseline"].text(3), "", ""),
             ("today (integers over powers of two)", wall["today"].text(), f"{best['today']:.3f}",

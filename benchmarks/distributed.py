@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import argparse
 import shutil
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -139,9 +138,6 @@ def _same_npz(a: Path, b: Path) -> bool:
             all(np.array_equal(x[k], y[k]) for k in x.files)
 
 
-def _timing(values: list[float]) -> Timing:
-    return Timing(min(values), statistics.median(values), len(values))
-
 
 def _compare(ways: dict[str, tuple[list[str], Path | None]], repeats: int,
              cache: Path) -> dict[str, Timing]:
@@ -154,7 +150,7 @@ def _compare(ways: dict[str, tuple[list[str], Path | None]], repeats: int,
                     out.unlink(missing_ok=True)
                 Path(f"{out}.checkpoint").unlink(missing_ok=True)
             times[name].append(_run(argv, cache))
-    return {name: _timing(values) for name, values in times.items()}
+    return {name: Timing.of(values) for name, values in times.items()}
 
 
 def _noop(x: int) -> int:
@@ -240,7 +236,7 @@ def _client_start(address: str, repeats: int, cache: Path) -> Timing:
                               capture_output=True, text=True, check=True, env=_env(cache),
                               cwd=ROOT)
         times.append(float(proc.stdout.split()[-1]))
-    return _timing(times)
+    return Timing.of(times)
 
 
 def _local_startup(repeats: int) -> Timing:
@@ -253,7 +249,7 @@ def _local_startup(repeats: int) -> Timing:
         with connect("local:2"):
             pass
         times.append(time.perf_counter() - start)
-    return _timing(times)
+    return Timing.of(times)
 
 
 def _dubins_spec(side: int, partitions: int) -> str:

@@ -62,6 +62,11 @@ class Timing:
     median: float
     repeats: int
 
+    @classmethod
+    def of(cls, values: Sequence[float]) -> Timing:
+        """The min and median of measured ``values``."""
+        return cls(min(values), statistics.median(values), len(values))
+
     def text(self, digits: int = 2, scale: float = 1.0) -> str:
         """``min / median (n=R)`` with ``scale`` applied (1e3 for milliseconds)."""
         return (f"{self.min * scale:.{digits}f} / {self.median * scale:.{digits}f} "
@@ -75,7 +80,7 @@ def timed(fn: Callable[[], object], repeats: int) -> tuple[Timing, object]:
         start = time.perf_counter()
         result = fn()
         times.append(time.perf_counter() - start)
-    return Timing(min(times), statistics.median(times), len(times)), result
+    return Timing.of(times), result
 
 
 def median_time(fn: Callable[[], object], repeats: int) -> tuple[float, object]:

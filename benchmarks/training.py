@@ -61,7 +61,6 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # this checkout's nsverify
 from harness import Timing, child, emit, goal, limit_threads, load, timed
 
 from nsverify.spec import Task, load_task
@@ -339,9 +338,6 @@ def _clock(fn: Callable[[], Any]) -> tuple[float, float, Any]:
     return time.perf_counter() - wall, time.process_time() - cpu, out
 
 
-def _timing(values: list[float]) -> Timing:
-    return Timing(min(values), statistics.median(values), len(values))
-
 
 def interleaved(sides: dict[str, tuple[Callable[[], Any], Callable[[Any], int]]],
                 repeats: int) -> dict[str, Side]:
@@ -355,7 +351,7 @@ def interleaved(sides: dict[str, tuple[Callable[[], Any], Callable[[Any], int]]]
             mw, mc, made = _clock(construct)
             rw, rc, steps = _clock(partial(train, made))
             rec[name].append((mw, mc, rw, rc, steps))
-    return {name: Side(_timing([r[0] for r in rows]), _timing([r[2] for r in rows]),
+    return {name: Side(Timing.of([r[0] for r in rows]), Timing.of([r[2] for r in rows]),
                        statistics.median(r[1] for r in rows),
                        statistics.median(r[3] for r in rows), rows[-1][4])
             for name, rows in rec.items()}
